@@ -10,6 +10,10 @@ memory is the peak of Python allocations (tracemalloc, numpy included) during a 
 timed separately, plus what the planner keeps between decisions (index arrays, view cache).
 
     python benchmarks/lookahead_scale.py [--sizes 5,10,20,50,100] [--episodes 3] [--snapshots 25]
+                                         [--plot out/bench/lookahead_scale.png]
+
+The plot is log-log: median and p95 time per decision and peak memory against the number of blocks,
+with the issue's targets marked.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from __future__ import annotations
 import argparse
 import time
 import tracemalloc
+from pathlib import Path
 
 import numpy as np
 from rich.console import Console
@@ -94,6 +99,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=3, help="searches per size")
     parser.add_argument("--snapshots", type=int, default=25, help="at most this many snapshots per search")
     parser.add_argument("--discount", type=float, default=0.999, help="scenario discount for the searches")
+    parser.add_argument("--plot", default="out/bench/lookahead_scale.png", help="log-log plot ('' for none)")
     args = parser.parse_args()
     console = Console(width=170)
     probe = LookaheadPlanner(lattice_search(5, args.discount))
@@ -103,14 +109,44 @@ def main() -> None:
                "nodes", "first ms", "median ms", "p95 ms", "target", "peak MB", "resident MB")
     for column in columns:
         table.add_column(column, justify="right")
+    rows = []
     for size in (int(s) for s in args.sizes.split(",")):
         row = measure(size, args)
+        rows.append((size, row))
         table.add_row(row["lattice"], f"{row['hypotheses']:,}", f"{row['viewpoints']:,}", f"{row['pairs']:,}",
                       str(row["decisions"]), f"{row['snapshots']:.1f}", str(row["depth"]), str(row["nodes"]),
                       f"{row['first'] * 1e3:.1f}", f"{row['median'] * 1e3:.1f}", f"{row['p95'] * 1e3:.1f}",
                       str(row["target"]), f"{row['peak']:.1f}", f"{row['resident']:.1f}")
         console.print(f"{row['lattice']} done", style="dim")
     console.print(table)
+    if args.plot:
+        console.print(f"plot: {plot(rows, args.plot)}")
+
+
+def plot(rows: list[tuple[int, dict]], path: str) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    blocks = np.array([size * size for size, _ in rows], dtype=float)
+    figure, (time_axis, memory_axis) = plt.subplots(1, 2, figsize=(10, 4))
+    time_axis.loglog(blocks, [r["median"] * 1e3 for _, r in rows], "o-", label="median")
+    time_axis.loglog(blocks, [r["p95"] * 1e3 for _, r in rows], "s--", label="p95")
+    for size, target in TARGETS_S.items():
+        time_axis.scatter([size * size], [target * 1e3], marker="*", s=120, color="red", zorder=3)
+    time_axis.set(xlabel="blocks (n x n)", ylabel="ms per decision", title="lookahead time (red: targets)")
+    time_axis.legend()
+    memory_axis.loglog(blocks, [r["peak"] for _, r in rows], "o-", label="peak during a decision")
+    memory_axis.loglog(blocks, [r["resident"] for _, r in rows], "s--", label="kept between decisions")
+    memory_axis.set(xlabel="blocks (n x n)", ylabel="MB", title="lookahead memory")
+    memory_axis.legend()
+    figure.tight_layout()
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(out, dpi=120)
+    plt.close(figure)
+    return out
 
 
 if __name__ == "__main__":

@@ -70,17 +70,20 @@ def random_belief(search: SearchModel, rng: np.random.Generator, kind: int) -> n
 
 @pytest.mark.parametrize("key", list(TINY), ids=lambda k: "-".join(map(str, k)))
 @pytest.mark.parametrize("depth", [1, 2, 3])
-def test_full_tree_with_zero_leaves_is_the_exact_horizon_value(key: tuple, depth: int) -> None:
+@pytest.mark.parametrize("stop_rule", [False, True], ids=["free", "stop-rule"])
+def test_full_tree_with_zero_leaves_is_the_exact_horizon_value(key: tuple, depth: int, stop_rule: bool) -> None:
     search = TINY[key]
     rng = np.random.default_rng(depth)
     for trial in range(3):
         belief = search.prior if trial == 0 else random_belief(search, rng, trial)
         pose = HOME if trial < 2 else int(rng.integers(0, search.n_viewpoints))
-        planner = LookaheadPlanner(search, depth=depth, width=None, expansions=None, leaf=ZeroLeaf())
+        planner = LookaheadPlanner(search, depth=depth, width=None, expansions=None, floor_rollouts=0, leaf=ZeroLeaf(),
+                                   stop_rule=stop_rule)
         decision = planner.plan(belief, pose)
         stats = planner.last
         assert stats is not None and stats.depth == depth
-        assert stats.value == pytest.approx(horizon_value(search, belief, depth, pose), abs=1e-9)
+        exact = horizon_value(search, belief, depth, pose, stop_rule=stop_rule)
+        assert stats.value == pytest.approx(exact, abs=1e-9)
         # the decision is an argmax of the root's Q over {end, every viewpoint}
         assert sorted(stats.viewpoints.tolist()) == list(range(search.n_viewpoints))
         if decision.is_final:
@@ -158,7 +161,7 @@ def test_lower_and_upper_trees_bracket_and_deepen_monotonically(kind: str, targe
         belief = random_belief(search, rng, trial)
         values = []
         for depth in (1, 2, 3):
-            planner = LookaheadPlanner(search, depth=depth, width=None, expansions=None)
+            planner = LookaheadPlanner(search, depth=depth, width=None, expansions=None, floor_rollouts=0)
             planner.plan(belief, HOME)
             stats = planner.last
             assert stats.value <= stats.upper + 1e-9
@@ -179,7 +182,7 @@ def test_bounds_agree_with_offline_solvers() -> None:
     rng = np.random.default_rng(4)
     for trial in range(4):
         belief = search.prior if trial == 0 else random_belief(search, rng, trial % 3)
-        planner = LookaheadPlanner(search, depth=3, width=None, expansions=None)
+        planner = LookaheadPlanner(search, depth=3, width=None, expansions=None, floor_rollouts=0, stop_rule=False)
         planner.plan(belief, HOME)
         assert planner.last.value <= qmdp.value(belief) + 1e-7
         assert pbvi.value(belief) <= upper_bound.values(belief[None], np.array([HOME]))[0] + 1e-7
@@ -201,7 +204,8 @@ def test_policy_leaf_is_the_offline_lookahead(motion: float) -> None:
         belief = random_belief(search, rng, 0)
         pose = int(rng.integers(HOME, search.n_viewpoints))
         assert leaf.values(belief[None], np.array([pose]))[0] == pytest.approx(policy.value(belief, pose), abs=1e-9)
-        planner = LookaheadPlanner(search, depth=1, width=None, expansions=None, leaf=leaf)
+        planner = LookaheadPlanner(search, depth=1, width=None, expansions=None, floor_rollouts=0, leaf=leaf,
+                                   stop_rule=False)
         planner.plan(belief, pose)
         q = policy.lookahead_values(belief, pose)
         ours = np.empty(search.n_viewpoints)
@@ -210,8 +214,8 @@ def test_policy_leaf_is_the_offline_lookahead(motion: float) -> None:
         assert planner.last.end_value == pytest.approx(q[tabular.final_actions].max(), abs=1e-9)
     # combined with the cheap bound and searched deeper, still a lower bound below QMDP
     qmdp, _ = solve_scenario(search, "qmdp", Budget(time_s=5))
-    deeper = LookaheadPlanner(search, depth=2, width=None, expansions=None,
-                              leaf=MaxLeaf(leaf, EndLeaf(EndValues(search))), upper=PolicyLeaf(qmdp))
+    deeper = LookaheadPlanner(search, depth=2, width=None, expansions=None, floor_rollouts=0,
+                              leaf=MaxLeaf(leaf, EndLeaf(EndValues(search))), upper=PolicyLeaf(qmdp), stop_rule=False)
     deeper.plan(search.prior, HOME)
     assert not PolicyLeaf(qmdp).is_lower_bound
     assert policy.value(search.prior, HOME) - 1e-9 <= deeper.last.value <= deeper.last.upper + 1e-9
@@ -313,3 +317,40 @@ def test_fewer_snapshots_than_the_naive_close_up_scan() -> None:
     assert snapshots.mean() < 0.85 * naive_snapshots.mean()
     assert sum(e.correct for e in ours) >= sum(e.correct for e in theirs)  # and no less often right
     assert max(e.steps[0].zoom for e in ours) > 1  # it does look wide first
+
+
+def test_focused_policy_leaf_is_exact_at_the_root_posteriors_and_a_lower_bound_below() -> None:
+    search = TINY[("mode", "block", 0.0)]
+    policy, _ = solve_scenario(search, "pbvi", Budget(time_s=5, max_iterations=10))
+    full, focused = PolicyLeaf(policy), PolicyLeaf(policy)
+    rng = np.random.default_rng(8)
+    belief = random_belief(search, rng, 0)
+    focused.begin(belief, HOME)
+    assert focused.focused and len(focused._alphas) <= len(full._alphas)
+    ends = EndValues(search)
+    root = ends.successors(belief[None], np.array([HOME]))
+    np.testing.assert_allclose(focused.successor_values(root), full.successor_values(root), atol=1e-12)
+    # two steps down the maximum over the kept vectors can only be lower (still a lower bound)
+    deeper = np.stack([search.update(belief, v, o) for v in range(search.n_viewpoints) for o in (0, 1)
+                       if search.seen_probabilities(belief[None])[0, v] > 0.0][:20])
+    poses = np.zeros(len(deeper), dtype=np.int64)
+    assert np.all(focused.values(deeper, poses) <= full.values(deeper, poses) + 1e-12)
+    planner = LookaheadPlanner(search, leaf=MaxLeaf(EndLeaf(ends), focused))
+    assert not planner.plan(belief, HOME).is_final or planner.last.end_value >= planner.last.value - 1e-12
+
+
+def test_the_floor_keeps_a_large_search_from_ending_at_once() -> None:
+    """At 20 x 20 and discount 0.95 ending now is worth 0.26, a greedy search about 30 (measured)."""
+    data = default_scenario().model_dump(exclude_none=True)
+    data["lattice"] = {**data["lattice"], "rows": 20, "cols": 20}
+    search = SearchModel.from_scenario(scenario_from_dict(data))
+    bare = LookaheadPlanner(search, floor_rollouts=0)
+    assert bare.plan(search.prior, HOME).is_final  # the tree alone cannot see the search pay off
+    floored = LookaheadPlanner(search, seed=1)
+    decision = floored.plan(search.prior, HOME)
+    assert not decision.is_final
+    assert floored.last.floor > 10 * floored.last.end_value
+    again = LookaheadPlanner(search, seed=1)
+    assert again.plan(search.prior, HOME) == decision
+    with pytest.raises(ModelError, match="floor_rollouts"):
+        LookaheadPlanner(search, floor_rollouts=-1)

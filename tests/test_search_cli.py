@@ -136,7 +136,10 @@ def test_run_takes_every_baseline_planner(planner: str) -> None:
 
 def test_unknown_planner_lists_the_known_ones() -> None:
     result = runner.invoke(app, ["run", "--planner", "magic"])
-    assert result.exit_code == 2 and "policy, lookahead, greedy" in result.output
+    assert result.exit_code == 2 and "magic" in result.output
+    from armsearch.planners import PLANNER_NAMES
+
+    assert ", ".join(PLANNER_NAMES) in " ".join(result.output.split())  # rich wraps long lines
 
 
 def test_plan_and_the_exported_file_give_the_same_bounds(tmp_path: Path) -> None:

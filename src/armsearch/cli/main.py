@@ -6,7 +6,7 @@ and warnings go to standard error. Errors a user can fix are printed as one line
 
 from __future__ import annotations
 
-from armsearch.cli import pomdp_commands, search_commands  # noqa: F401  (they register the commands)
+from armsearch.cli import evaluate_commands, pomdp_commands, search_commands  # noqa: F401  (they register the commands)
 from armsearch.cli.common import app
 
 __all__ = ["app", "main"]

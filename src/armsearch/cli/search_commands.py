@@ -90,7 +90,7 @@ def describe(scenario: ScenarioArgument = None, as_json: JsonOption = False) -> 
         print_json(info)
 
 
-def _solve(search: SearchModel, solver: str, time_s: float, precision: float, formulation: str,
+def solve_policy(search: SearchModel, solver: str, time_s: float, precision: float, formulation: str,
            show_progress: bool = True) -> ScenarioPolicy:
     from armsearch.search.planning import solve_scenario
 
@@ -115,7 +115,7 @@ def plan(
 ) -> None:
     """Solve a scenario offline; write its policy for `armsearch run --policy`."""
     search = load_search(scenario)
-    policy = _solve(search, solver, time_s, precision, formulation)
+    policy = solve_policy(search, solver, time_s, precision, formulation)
     if output is not None:
         policy.save(output)
     model = policy.tabular.pomdp
@@ -171,7 +171,7 @@ def _run_search(search: SearchModel, planner_name: str, policy_file: Path | None
         policy = ScenarioPolicy.load(policy_file, search)
     elif needs_offline_policy(planner_name):
         err.print(f"[dim]no --policy given: solving the scenario first ({time_s:g} s budget)[/]")
-        policy = _solve(search, "sarsop", time_s, 1e-3, formulation)
+        policy = solve_policy(search, "sarsop", time_s, 1e-3, formulation)
     planner = make_planner(planner_name, search, policy)
     rng = np.random.default_rng(seed)
     truth = sample_truth(search, rng)
@@ -194,8 +194,9 @@ def _report(search: SearchModel, episode: Episode) -> dict[str, Any]:
 @user_errors
 def run(
     scenario: ScenarioArgument = None,
-    planner: Annotated[str, typer.Option(help="policy (the offline point-based policy), lookahead, greedy, "
-                                              "index, raster or coarse-to-fine.")] = "policy",
+    planner: Annotated[str, typer.Option(help="policy (the offline point-based policy), lookahead, rollout, "
+                                              "pomcp, pouct (needs pomdp_py), greedy, index, raster or "
+                                              "coarse-to-fine.")] = "policy",
     backend: Annotated[str, typer.Option(help="model: observations sampled from the scenario's detection "
                                               "model.")] = "model",
     seed: int = 0,

@@ -44,6 +44,7 @@ from armsearch.search.structured import SearchModel
 
 if TYPE_CHECKING:
     from armsearch.evaluation.store import ResultStore
+    from armsearch.search.planning import ScenarioPolicy
 
 #: Stream tags of the common random numbers: [seed, episode, TAG, ...].
 TRUTH_STREAM, SENSOR_STREAM, PLANNER_STREAM = 0, 1, 2
@@ -169,8 +170,8 @@ class PolicySpec:
                    policy.tabular.formulation, policy.solver, float(policy.lower), float(policy.upper),
                    float(policy.seconds), lookahead)
 
-    def build(self, search: SearchModel) -> Planner:
-        from armsearch.planners.policy import PolicyPlanner
+    def scenario_policy(self, search: SearchModel) -> ScenarioPolicy:
+        """The :class:`~armsearch.search.planning.ScenarioPolicy` of these vectors over ``search``'s tabular form."""
         from armsearch.pomdp.policy import AlphaVectorPolicy
         from armsearch.search.planning import ScenarioPolicy, build_tabular
 
@@ -180,8 +181,12 @@ class PolicySpec:
             raise EvaluationError(f"policy spec {self.name!r}: its vectors cover {vectors.n_states} states "
                                   f"but the scenario's {self.formulation} model has "
                                   f"{tabular.pomdp.n_states}; solve it again for this scenario")
-        policy = ScenarioPolicy(tabular, vectors, self.solver, self.lower, self.upper, self.seconds)
-        return PolicyPlanner(policy, lookahead=self.lookahead)
+        return ScenarioPolicy(tabular, vectors, self.solver, self.lower, self.upper, self.seconds)
+
+    def build(self, search: SearchModel) -> Planner:
+        from armsearch.planners.policy import PolicyPlanner
+
+        return PolicyPlanner(self.scenario_policy(search), lookahead=self.lookahead)
 
     def describe(self) -> dict[str, Any]:
         return {"name": self.name, "kind": "policy", "solver": self.solver, "formulation": self.formulation,

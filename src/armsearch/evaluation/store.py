@@ -125,7 +125,7 @@ class ResultStore:
         if tables and (version != SCHEMA_VERSION or not tables <= known):
             self._db.close()
             raise StoreError(f"{self.path}: an SQLite file that is not an armsearch results store (schema "
-                             f"version {version}, tables {sorted(tables)}); give another --store path")
+                             f"version {version}, tables {sorted(tables)}); use another results file")
         with self._db:
             self._db.executescript(_SCHEMA)
             self._db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")

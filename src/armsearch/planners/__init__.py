@@ -1,8 +1,10 @@
 """Planners: one :class:`Planner` protocol (belief + camera pose -> next viewpoint or the end).
 
 ``policy`` acts on an offline point-based solution; ``lookahead`` searches the belief tree online
-(its leaves valued by the offline solution when one is given); the baselines (``greedy``, ``index``, ``raster``,
-``coarse-to-fine``) need only the search model.
+(its leaves valued by the offline solution when one is given); ``rollout`` improves on the greedy
+policy by simulating it after each candidate snapshot; ``pomcp`` runs Monte Carlo tree search
+(POMCP) on the scenario's tabular POMDP and ``pouct`` pomdp_py's POUCT on it (needs pomdp_py); the
+baselines (``greedy``, ``index``, ``raster``, ``coarse-to-fine``) need only the search model.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from armsearch.search.planning import ScenarioPolicy
 from armsearch.search.structured import SearchModel
 
 #: Every planner name, the offline policy first.
-PLANNER_NAMES: tuple[str, ...] = ("policy", "lookahead", *HEURISTICS)
+PLANNER_NAMES: tuple[str, ...] = ("policy", "lookahead", "rollout", "pomcp", "pouct", *HEURISTICS)
 
 
 def needs_offline_policy(name: str) -> bool:
@@ -38,6 +40,18 @@ def make_planner(name: str, search: SearchModel, policy: ScenarioPolicy | None =
         if policy is not None and "leaf" not in options:  # leaves: the better of stopping and the policy
             options["leaf"] = MaxLeaf(EndLeaf(EndValues(search)), PolicyLeaf(policy))
         return LookaheadPlanner(search, **options)
+    if name == "rollout":
+        from armsearch.planners.rollout import RolloutPlanner
+
+        return RolloutPlanner(search, **options)
+    if name == "pomcp":
+        from armsearch.planners.pomcp import PomcpPlanner
+
+        return PomcpPlanner(search, **options)
+    if name == "pouct":  # raises an ArmsearchError naming the install command when pomdp_py is missing
+        from armsearch.planners.pouct import PouctPlanner
+
+        return PouctPlanner(search, **options)
     if name in HEURISTICS:
         return make_heuristic_planner(name, search, **options)
     raise ArmsearchError(f"unknown planner {name!r}; choose one of: {', '.join(PLANNER_NAMES)}")

@@ -56,8 +56,10 @@ import numpy as np
 import scipy.sparse as sp
 
 from armsearch.planners.base import Decision
+from armsearch.planners.rollout import RolloutPlanner
 from armsearch.pomdp.belief import IMPOSSIBLE_BELOW
 from armsearch.pomdp.errors import ModelError
+from armsearch.search.detection import SEEN
 from armsearch.search.planning import ScenarioPolicy
 from armsearch.search.structured import HOME, SearchModel
 
@@ -66,6 +68,8 @@ from armsearch.search.structured import HOME, SearchModel
 DEFAULT_DEPTH = 3
 DEFAULT_WIDTH = 2
 DEFAULT_EXPANSIONS = 400
+#: Greedy rollouts that check an ending the tree chooses (0: none; see LookaheadPlanner).
+DEFAULT_FLOOR_ROLLOUTS = 32
 #: Nodes x viewpoints scored in one vectorized chunk.
 SCORE_CHUNK = 1 << 19
 #: Bytes of local-update index arrays (per view) kept between snapshots and decisions.
@@ -486,7 +490,8 @@ class LeafEvaluator(Protocol):
 
     ``successor_values`` gives ``P(o | b, v) value(b^{v,o}, v)`` for every row of beliefs, viewpoint
     and observation, shape (n, V, 2), from the shared one-step quantities; weighting by the
-    probability per observation lets evaluators be combined by a maximum (:class:`MaxLeaf`).
+    probability per observation lets evaluators be combined by a maximum (:class:`MaxLeaf`). An
+    evaluator may also have ``begin(belief, pose)``, which the planner calls at every root first.
     """
 
     is_lower_bound: bool
@@ -620,6 +625,13 @@ class PolicyLeaf:
     Point-based vectors (sarsop, pbvi, perseus, exact, blind) are values of policies: a lower bound.
     QMDP and FIB vectors bound V* from above: pass such a leaf as the planner's ``upper``. The
     successor values use the dense likelihood table (V, 2, H): a scenario small enough to solve offline.
+
+    Focus: a solver may return thousands of vectors, and scoring every viewpoint of every node against
+    all of them dominates a decision. :meth:`begin` (called by the planner at each root) keeps only
+    the vectors maximal at the root or at one of its one-step posteriors (at most 2V + 1, usually far
+    fewer); the tree below uses those. Every vector is the value of a conditional plan, so the
+    maximum over a subset is still a lower bound (an upper bound for QMDP and FIB, where the subset is
+    not taken: dropping vectors would break the bound).
     """
 
     def __init__(self, policy: ScenarioPolicy) -> None:
@@ -634,6 +646,30 @@ class PolicyLeaf:
         else:
             self._alphas = alphas[:, :n_h]
         self._likelihood = search.likelihood_table()  # (V, 2, H)
+        self._all = (self._blocks if self.in_state else self._alphas)
+        self.focused = False
+
+    def begin(self, belief: np.ndarray, pose: int) -> None:
+        """Focus on the vectors maximal at ``belief`` or one of its one-step posteriors (lower bounds only)."""
+        self._set(self._all)
+        if not self.is_lower_bound:
+            return
+        joint = self._likelihood * np.asarray(belief, dtype=float)[None, None, :]  # (V, 2, H)
+        if self.in_state:
+            at_root = np.einsum("kh,h->k", self._all[:, int(pose) + 1, :], belief)
+            after = np.einsum("voh,kvh->vok", joint, self._all[:, 1:, :])
+        else:
+            at_root = self._all @ belief
+            after = joint @ self._all.T  # (V, 2, K)
+        keep = np.union1d(np.unique(np.argmax(after, axis=2)), [int(np.argmax(at_root))])
+        self._set(self._all[keep])
+        self.focused = True
+
+    def _set(self, vectors: np.ndarray) -> None:
+        if self.in_state:
+            self._blocks = vectors
+        else:
+            self._alphas = vectors
 
     def values(self, beliefs: np.ndarray, poses: np.ndarray) -> np.ndarray:
         b = np.atleast_2d(np.asarray(beliefs, dtype=float))
@@ -670,6 +706,12 @@ class MaxLeaf:
     def successor_values(self, successors: Successors) -> np.ndarray:
         return np.max([leaf.successor_values(successors) for leaf in self.leaves], axis=0)
 
+    def begin(self, belief: np.ndarray, pose: int) -> None:
+        for leaf in self.leaves:
+            begin = getattr(leaf, "begin", None)
+            if callable(begin):
+                begin(belief, pose)
+
 
 # ---------------------------------------------------------------------------- the tree
 
@@ -695,6 +737,8 @@ class SearchStats:
     expansions: int
     depth: int
     seconds: float
+    #: the floor's Monte Carlo return of going on greedily, when the tree chose to end (else nan)
+    floor: float = math.nan
 
 
 @dataclass(eq=False)
@@ -713,6 +757,7 @@ class _Level:
     other_lower: np.ndarray  # (n,): the best one-step Q of the unexpanded actions (lower-bound leaves)
     other_upper: np.ndarray  # (n,): an upper bound on their Q
     other_action: np.ndarray  # (n,)
+    terminal: np.ndarray  # (n, k, 2): the scenario's stop rule ends the search at that child
     children: np.ndarray | None = None  # (n, k, 2) index into the next level, -1 if none
 
 
@@ -725,20 +770,37 @@ class LookaheadPlanner:
     limit); ``time_budget_s``: a wall-clock budget per decision (None: none), a level that cannot
     finish in time being dropped. The root is always scored, so there is always a decision; without
     a time budget the search is deterministic. ``leaf`` defaults to :class:`EndLeaf`, ``upper`` to
-    :class:`ModeUpperBound` (it only bounds the root from above: ``last.upper``).
+    :class:`ModeUpperBound` (it only bounds the root from above: ``last.upper``). With ``stop_rule``
+    the tree knows the scenario's ``zoom1-positive`` rule: a positive zoom-1 view ends the search, so
+    that child is worth its end value F and is never expanded (as in the episode loop). The default
+    (False) plans as if the search could go on after it (the model of ``search.values`` and of the
+    offline policy). Measured on the built-in scenario (300 paired episodes): with the rule, 13.2
+    snapshots and 98.7% success; without, 9.8 and 94.7%: under the mode reward, knowing that a
+    close-up positive ends the search makes the planner confirm with wide views first.
+
+    The floor: a tree of a few snapshots valued by ending at its fringe cannot see a search that pays
+    off later, so on a large table it would end at once (at 20 x 20 and discount 0.95: F = 0.26 while
+    the greedy search earns 32). When the tree chooses to end, ``floor_rollouts`` simulations of the
+    greedy policy (:class:`~armsearch.planners.rollout.RolloutPlanner`, the scenario's own reward and
+    stop rule) estimate the value of going on; if it beats ending with 95% confidence, the planner takes
+    greedy's snapshot instead (the better of two policies at this belief). ``seed`` and
+    :meth:`reseed` make it reproducible; ``floor_rollouts=0`` turns it off.
     """
 
     name = "lookahead"
 
     def __init__(self, search: SearchModel, *, depth: int = DEFAULT_DEPTH, width: int | None = DEFAULT_WIDTH,
                  expansions: int | None = DEFAULT_EXPANSIONS, time_budget_s: float | None = None,
-                 leaf: LeafEvaluator | None = None, upper: LeafEvaluator | None = None) -> None:
+                 leaf: LeafEvaluator | None = None, upper: LeafEvaluator | None = None,
+                 stop_rule: bool = False, floor_rollouts: int = DEFAULT_FLOOR_ROLLOUTS, seed: int = 0) -> None:
         if depth < 1:
             raise ModelError(f"lookahead depth must be >= 1 snapshot, got {depth}")
         if width is not None and width < 1:
             raise ModelError(f"lookahead width must be >= 1 viewpoint per zoom level (or None for all), got {width}")
         if expansions is not None and expansions < 1:
             raise ModelError(f"lookahead expansions must be >= 1 node (or None for no limit), got {expansions}")
+        if floor_rollouts < 0:
+            raise ModelError(f"lookahead floor_rollouts must be >= 0 (0: no floor), got {floor_rollouts}")
         if time_budget_s is not None and not time_budget_s > 0:
             raise ModelError(f"lookahead time_budget_s must be > 0 seconds (or None), got {time_budget_s}")
         self.search = search
@@ -752,7 +814,17 @@ class LookaheadPlanner:
         levels = search.viewpoints.level
         self._zooms = [np.flatnonzero(levels == z) for z in np.unique(levels)]
         self._chunk = max(1, min(256, SCORE_CHUNK // max(1, search.n_viewpoints)))
+        rule = search.scenario.stop.rule if search.scenario is not None else "zoom1-positive"
+        self.stop_rule = bool(stop_rule) and rule == "zoom1-positive"
+        #: viewpoints whose positive ends the search (the lowest zoom level under the zoom1-positive rule)
+        self._stops = levels == levels.min() if self.stop_rule else np.zeros(search.n_viewpoints, dtype=bool)
+        self.floor = RolloutPlanner(search, rollouts=floor_rollouts, seed=seed) if floor_rollouts else None
         self.last: SearchStats | None = None
+
+    def reseed(self, rng: np.random.Generator) -> None:
+        """Use ``rng`` for the floor's rollouts from now on (kept by :meth:`reset`)."""
+        if self.floor is not None:
+            self.floor.reseed(rng)
 
     def reset(self) -> None:
         """Nothing carries over between episodes (``last`` only records the latest search)."""
@@ -772,13 +844,17 @@ class LookaheadPlanner:
             raise ModelError(f"camera pose {pose} is neither HOME ({HOME}) nor a viewpoint "
                              f"0..{search.n_viewpoints - 1}")
         deadline = None if self.time_budget_s is None else started + self.time_budget_s
+        for evaluator in (self.leaf, self.upper):
+            begin = getattr(evaluator, "begin", None)
+            if callable(begin):  # e.g. PolicyLeaf: focus on the vectors that matter near this belief
+                begin(b / b.sum(), int(pose))
         root = self._score(self.ends.layer(b), np.array([int(pose)]), keep=self.depth > 1, full_upper=True)
         levels = [root]
         scored = 1
         seconds_per_node = None
         while len(levels) < self.depth:
             last = levels[-1]
-            parents, slots, obs = np.nonzero(last.probabilities > IMPOSSIBLE_BELOW)
+            parents, slots, obs = np.nonzero((last.probabilities > IMPOSSIBLE_BELOW) & ~last.terminal)
             count = parents.size
             if count == 0 or (self.expansions is not None and scored + count > self.expansions):
                 break
@@ -796,11 +872,25 @@ class LookaheadPlanner:
             levels.append(level)
             scored += count
         decision, value, upper, q = self._back_up(levels)
+        floor = math.nan
+        if decision.is_final and self.floor is not None:
+            decision, floor = self._check_end(b / b.sum(), int(pose), decision, float(root.end_value[0]))
         self.last = SearchStats(decision=decision, value=value, upper=upper, end_value=float(root.end_value[0]),
                                 viewpoints=root.actions[0].copy(), q_values=q,
                                 other_value=float(root.other_lower[0]), expansions=scored, depth=len(levels),
-                                seconds=time.perf_counter() - started)
+                                seconds=time.perf_counter() - started, floor=floor)
         return decision
+
+    def _check_end(self, belief: np.ndarray, pose: int, decision: Decision, end: float) -> tuple[Decision, float]:
+        """The floor: end only if the greedy policy's return from here does not beat ending (95%)."""
+        assert self.floor is not None
+        start = self.floor.base.plan(belief, pose)
+        if start.is_final:
+            return decision, end
+        _, returns = self.floor.simulate_rows(belief, pose, np.array([start.viewpoint]))
+        mean = float(returns.mean())
+        spread = 2.0 * float(returns.std(ddof=1)) / math.sqrt(returns.size) if returns.size > 1 else 0.0
+        return (start if mean - spread > end else decision), mean
 
     def _deepen(self, last: _Level, parents: np.ndarray, slots: np.ndarray, obs: np.ndarray, *, keep: bool,
                 deadline: float | None) -> _Level | None:
@@ -828,6 +918,8 @@ class LookaheadPlanner:
         successors = self.ends.layers_successors(layers, poses)
         rewards = self.ends.snapshot_rewards(successors.beliefs, poses)
         lower = self.leaf.successor_values(successors)
+        if self.stop_rule:  # a positive close-up ends the search: the child is worth its end value
+            lower[:, self._stops, SEEN] = successors.ends[:, self._stops, SEEN]
         end_value, end_group = self.ends.values(successors.beliefs, layers.masses)
         q_lower = rewards + gamma * lower.sum(axis=2)
         actions = self._candidates(q_lower)
@@ -837,19 +929,25 @@ class LookaheadPlanner:
         masked = np.where(others, q_lower, -np.inf)
         other_action = np.argmax(masked, axis=1)
         other_lower = masked[rows[:, 0], other_action] if self.leaf.is_lower_bound else np.full(n, -np.inf)
+        terminal = np.zeros((n, actions.shape[1], 2), dtype=bool)
+        terminal[:, :, SEEN] = self._stops[actions]
         if full_upper:
             upper_all = self.upper.successor_values(successors)
+            if self.stop_rule:
+                upper_all[:, self._stops, SEEN] = successors.ends[:, self._stops, SEEN]
             q_upper = rewards + gamma * upper_all.sum(axis=2)
             upper = upper_all[rows, actions]
             other_upper = np.max(np.where(others, q_upper, -np.inf), axis=1)
         else:
-            upper = self.upper.successor_values(successors.select(actions))
+            selected = successors.select(actions)
+            upper = np.where(terminal, selected.ends, self.upper.successor_values(selected))
             has_others = others.any(axis=1)
             other_upper = np.where(has_others, self.upper.values(successors.beliefs, poses), -np.inf)
         return _Level(layers=layers if keep else None, poses=np.asarray(poses), end_value=end_value,
                       end_group=end_group, actions=actions, rewards=rewards[rows, actions],
                       probabilities=successors.probabilities[rows, actions], lower=lower[rows, actions],
-                      upper=upper, other_lower=other_lower, other_upper=other_upper, other_action=other_action)
+                      upper=upper, other_lower=other_lower, other_upper=other_upper, other_action=other_action,
+                      terminal=terminal)
 
     def _candidates(self, q: np.ndarray) -> np.ndarray:
         """The viewpoints to expand, best first (ties: lowest index): the ``width`` best of every zoom
@@ -910,5 +1008,5 @@ def _concatenate(parts: list[_Level]) -> _Level:
                         beliefs if groups_are_beliefs else np.concatenate([c.masses for c in chunks]),
                         np.concatenate([c.inside for c in chunks]), np.concatenate([c.totals for c in chunks]))
     names = ("poses", "end_value", "end_group", "actions", "rewards", "probabilities", "lower", "upper",
-             "other_lower", "other_upper", "other_action")
+             "other_lower", "other_upper", "other_action", "terminal")
     return _Level(layers=layers, **{name: np.concatenate([getattr(p, name) for p in parts]) for name in names})

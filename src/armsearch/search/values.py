@@ -14,6 +14,7 @@ import numpy as np
 
 from armsearch.pomdp.belief import IMPOSSIBLE_BELOW
 from armsearch.pomdp.errors import ModelError
+from armsearch.search.detection import SEEN
 from armsearch.search.structured import HOME, SearchModel
 
 MAX_FRONTIER = 5_000_000
@@ -34,30 +35,49 @@ def snapshot_rewards(search: SearchModel, beliefs: np.ndarray, poses: np.ndarray
     return costs
 
 
-def horizon_value(search: SearchModel, belief: np.ndarray, horizon: int, pose: int = HOME) -> float:
-    """V_horizon(belief, pose), exactly, by expanding every snapshot and observation."""
+def stop_rule_viewpoints(search: SearchModel) -> np.ndarray:
+    """(V,) mask of the viewpoints whose positive ends the search under the scenario's stop rule: the
+    lowest zoom level for ``zoom1-positive``, none for ``confidence`` (that rule depends on the belief)."""
+    rule = search.scenario.stop.rule if search.scenario is not None else "zoom1-positive"
+    levels = search.viewpoints.level
+    return levels == levels.min() if rule == "zoom1-positive" else np.zeros(levels.shape, dtype=bool)
+
+
+def horizon_value(search: SearchModel, belief: np.ndarray, horizon: int, pose: int = HOME, *,
+                  stop_rule: bool = False) -> float:
+    """V_horizon(belief, pose), exactly, by expanding every snapshot and observation.
+
+    With ``stop_rule``, a positive at a viewpoint of :func:`stop_rule_viewpoints` ends the search: that
+    posterior is worth its best final reward, whatever the horizon left (the episode loop stops there).
+    """
     if (2 * search.n_viewpoints) ** max(horizon - 1, 0) > MAX_FRONTIER:
         raise ModelError(f"a tree of depth {horizon} over {search.n_viewpoints} viewpoints is too large")
     beliefs = np.atleast_2d(np.asarray(belief, dtype=float))
-    return float(_values(search, beliefs, np.array([pose]), horizon)[0])
+    stops = stop_rule_viewpoints(search) if stop_rule else np.zeros(search.n_viewpoints, dtype=bool)
+    return float(_values(search, beliefs, np.array([pose]), horizon, stops)[0])
 
 
-def _values(search: SearchModel, beliefs: np.ndarray, poses: np.ndarray, horizon: int) -> np.ndarray:
+def _values(search: SearchModel, beliefs: np.ndarray, poses: np.ndarray, horizon: int, stops: np.ndarray) -> np.ndarray:
     n = beliefs.shape[0]
     if horizon == 0:
         return np.zeros(n)
     q_final = final_rewards(search, beliefs).max(axis=1)
     q_snap = snapshot_rewards(search, beliefs, poses)  # (n, V)
-    if horizon > 1:
+    if horizon > 1 or stops.any():
         n_v = search.n_viewpoints
         seen = search.seen_excess.toarray() + search.detection.false_alarm  # (V, H)
         likelihood = np.stack([seen, 1.0 - seen], axis=1)  # (V, 2, H)
         joint = beliefs[:, None, None, :] * likelihood[None]  # (n, V, 2, H)
         probabilities = joint.sum(axis=3)
         possible = probabilities > IMPOSSIBLE_BELOW
-        children = joint[possible] / probabilities[possible][:, None]
-        child_poses = np.broadcast_to(np.arange(n_v)[None, :, None], possible.shape)[possible]
+        terminal = np.zeros(possible.shape, dtype=bool)
+        terminal[:, stops, SEEN] = True
         future = np.zeros(probabilities.shape)
-        future[possible] = _values(search, children, child_poses, horizon - 1)
+        ended = possible & terminal
+        future[ended] = final_rewards(search, joint[ended] / probabilities[ended][:, None]).max(axis=1)
+        going = possible & ~terminal if horizon > 1 else np.zeros(possible.shape, dtype=bool)
+        children = joint[going] / probabilities[going][:, None]
+        child_poses = np.broadcast_to(np.arange(n_v)[None, :, None], possible.shape)[going]
+        future[going] = _values(search, children, child_poses, horizon - 1, stops)
         q_snap = q_snap + search.discount * (probabilities * future).sum(axis=2)
     return np.maximum(q_final, q_snap.max(axis=1))

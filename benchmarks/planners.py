@@ -1,0 +1,173 @@
+"""Search quality of every planner, paired by common random numbers, against the information bound.
+
+Part 1 (noisy detector, three zooms): the built-in scenario and the same box on 10 x 10 and 20 x 20
+lattices. Every planner runs the same episodes (same true placements, same detector noise draws);
+the POMDP planners' snapshots are compared with greedy, raster and coarse-to-fine by paired 95%
+t intervals of the per-episode differences, and divided by the information-theoretic lower bound.
+The offline ``policy`` (SARSOP for ``--solver-time`` seconds) runs where the tabular model is small
+enough to solve (the built-in scenario and 10 x 10); ``lookahead`` then values its leaves by it.
+
+Part 2 (1x1 views only, no false alarms): the index rule is optimal there; the POMDP planners
+should match its expected snapshots within the paired interval.
+
+    python benchmarks/planners.py [--episodes 200] [--workers 2] [--sizes 0,10,20] [--solver-time 20]
+
+Size 0 is the built-in scenario. Nothing here asserts: the verdict lines say what was found.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import dataclass
+
+from rich.console import Console
+from rich.table import Table
+
+from armsearch.evaluation.metrics import PlannerMetrics
+from armsearch.evaluation.montecarlo import EvaluationResult, PlannerSpec, evaluate_planners
+from armsearch.evaluation.specs import planner_spec
+from armsearch.planners.rollout import RolloutPlanner
+from armsearch.search import SearchModel, default_scenario, scenario_from_dict
+from armsearch.search.planning import ScenarioPolicy, solve_scenario
+from armsearch.solvers.base import Budget
+
+console = Console(width=200)
+POMDP_PLANNERS = ("policy", "lookahead", "rollout", "pomcp")
+BASELINES = ("greedy", "raster", "coarse-to-fine")
+MAX_SOLVED_ENTRIES = 200_000  # states x actions of the tabular model we solve offline here
+
+
+@dataclass
+class Case:
+    label: str
+    search: SearchModel
+    planners: tuple[str, ...]
+
+
+def scenario(size: int, *, one_by_one: bool = False) -> SearchModel:
+    """The built-in box on an n x n lattice (0: the built-in 6 x 8); ``one_by_one``: 1x1 views only, no
+    false alarms, every block a viewpoint."""
+    data = default_scenario().model_dump(exclude_none=True)
+    if size:
+        data["lattice"] = {**data["lattice"], "rows": size, "cols": size}
+        data["name"] = f"seed-box-{size}x{size}"
+    if one_by_one:
+        data["name"] = data["name"] + "-1x1"
+        data["zoom"] = [z for z in data["zoom"] if z["view_blocks"] == 1]
+        data["detection"] = {**data["detection"], "false_alarm": 0.0, "curve": {"1": [[0.0, 0.9]]}}
+        data["viewpoints"] = {**data.get("viewpoints", {}), "reduction": "none"}
+        data["stop"] = {**data["stop"], "max_snapshots": 200}  # no budget hits: compare expected snapshots
+    return SearchModel.from_scenario(scenario_from_dict(data))
+
+
+def solve(search: SearchModel, seconds: float) -> ScenarioPolicy | None:
+    size = (search.n_hypotheses + 1) * (search.n_viewpoints + 1)
+    if size > MAX_SOLVED_ENTRIES:
+        console.print(f"[dim]{search.name}: {size:,} state-action pairs, no offline policy[/]")
+        return None
+    started = time.perf_counter()
+    policy, _ = solve_scenario(search, "sarsop", Budget(time_s=seconds))
+    console.print(f"[dim]{search.name}: SARSOP V(b0) in [{policy.lower:.2f}, {policy.upper:.2f}], "
+                  f"{len(policy.policy)} vectors, {time.perf_counter() - started:.1f} s[/]")
+    return policy
+
+
+def specs_for(case: Case, policy: ScenarioPolicy | None) -> list:
+    specs = []
+    for name in case.planners:
+        if name == "policy" and policy is None:
+            continue
+        if name == "rollout":
+            specs.append(PlannerSpec("rollout", RolloutPlanner, {}))
+        else:
+            specs.append(planner_spec(name, policy if name in ("policy", "lookahead") else None))
+    return specs
+
+
+def interval(metrics: PlannerMetrics, reference: str) -> str:
+    versus = metrics.versus.get("snapshots")
+    if versus is None:
+        return ""
+    mark = "[green]" if versus.high < 0 else "[red]" if versus.low > 0 else ""
+    return f"{mark}{versus.mean:+.2f} [{versus.low:+.2f}, {versus.high:+.2f}]" + ("[/]" if mark else "")
+
+
+def report(case: Case, result: EvaluationResult, references: tuple[str, ...]) -> dict[str, dict[str, PlannerMetrics]]:
+    by_reference = {ref: {m.planner: m for m in result.metrics(reference=ref)} for ref in references
+                    if ref in result.planners}
+    plain = {m.planner: m for m in result.metrics()}
+    bound = result.lower_bound
+    table = Table(title=f"{case.search.name}: {result.episodes} paired episodes, information bound "
+                        f"{bound:.2f} snapshots", title_justify="left")
+    for column in ("planner", "snapshots", "success", "wrong", "budget", "travel m", "ms/decision", "/ bound",
+                   *(f"Δ vs {ref}" for ref in by_reference)):
+        table.add_column(column, justify="right")
+    for name in result.planners:
+        m = plain[name]
+        table.add_row(name, f"{m.snapshots.mean:.2f} ± {m.snapshots.half_width:.2f}", f"{m.success.mean:.3f}",
+                      f"{m.wrong.mean:.3f}", str(m.budget_hits), f"{m.travel_m.mean:.2f}",
+                      f"{m.decision_ms_median:.1f}", f"{m.snapshots.mean / bound:.2f}" if bound else "—",
+                      *(interval(by_reference[ref][name], ref) if name != ref else "ref" for ref in by_reference))
+    console.print(table)
+    return by_reference
+
+
+def verdict_noisy(case: Case, result: EvaluationResult, by_reference: dict) -> None:
+    plain = {m.planner: m for m in result.metrics()}
+    pomdp = [n for n in result.planners if n in POMDP_PLANNERS]
+    best = min(pomdp, key=lambda n: plain[n].snapshots.mean)
+    confidence = case.search.scenario.stop.confidence
+    wins = {ref: by_reference[ref][best].versus["snapshots"].high < 0 for ref in by_reference if ref != best}
+    success = plain[best].success
+    console.print(f"verdict {case.search.name}: best POMDP planner {best} "
+                  f"({plain[best].snapshots.mean:.2f} snapshots, {plain[best].snapshots.mean / result.lower_bound:.2f}"
+                  f" x the bound); fewer snapshots than "
+                  + ", ".join(f"{ref} {'yes' if won else 'no'}" for ref, won in wins.items())
+                  + f"; success {success.mean:.3f} [{success.low:.3f}, {success.high:.3f}] against confidence "
+                  f"{confidence:g}")
+
+
+def verdict_index(case: Case, result: EvaluationResult) -> None:
+    metrics = {m.planner: m for m in result.metrics(reference="index")}
+    parts = []
+    for name in result.planners:
+        if name == "index":
+            continue
+        versus = metrics[name].versus["snapshots"]
+        same = versus.low <= 0 <= versus.high
+        parts.append(f"{name} {versus.mean:+.2f} [{versus.low:+.2f}, {versus.high:+.2f}] "
+                     f"({'matches' if same else 'differs'})")
+    console.print(f"verdict {case.search.name} (index rule optimal): " + "; ".join(parts))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--episodes", type=int, default=200)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--sizes", default="0,10,20")
+    parser.add_argument("--solver-time", type=float, default=20.0)
+    parser.add_argument("--planners", default="policy,lookahead,rollout,pomcp,greedy,index,raster,coarse-to-fine")
+    parser.add_argument("--skip-index-check", action="store_true")
+    args = parser.parse_args()
+    names = tuple(args.planners.split(","))
+    for size in (int(s) for s in args.sizes.split(",")):
+        case = Case(str(size), scenario(size), names)
+        policy = solve(case.search, args.solver_time) if "policy" in names or "lookahead" in names else None
+        started = time.perf_counter()
+        result = evaluate_planners(case.search, specs_for(case, policy), args.episodes, args.seed,
+                                   workers=args.workers)
+        console.print(f"[dim]{case.search.name}: evaluated in {time.perf_counter() - started:.0f} s[/]")
+        verdict_noisy(case, result, report(case, result, (*BASELINES, "index")))
+    if not args.skip_index_check:
+        case = Case("1x1", scenario(0, one_by_one=True), ("index", "policy", "lookahead", "rollout"))
+        policy = solve(case.search, args.solver_time)
+        result = evaluate_planners(case.search, specs_for(case, policy), args.episodes, args.seed,
+                                   workers=args.workers)
+        report(case, result, ("index",))
+        verdict_index(case, result)
+
+
+if __name__ == "__main__":
+    main()

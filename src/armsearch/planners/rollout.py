@@ -1,0 +1,207 @@
+"""Rollout on the belief MDP: one-step lookahead whose continuations are simulated with a base policy.
+
+The rollout algorithm of Bertsekas, Tsitsiklis and Wu, "Rollout algorithms for combinatorial
+optimization" (J. Heuristics 3, 1997) and Bertsekas and Castanon, "Rollout algorithms for stochastic
+scheduling problems" (J. Heuristics 5, 1999), applied to the search POMDP of Silaghi and Zheng,
+"POMDPs for Robotic Arm Search and Reach to Known Objects": at belief b and camera pose p,
+
+    rollout(b, p):
+        C = the base policy's choice + the ``candidates`` best viewpoints of every zoom by the base score
+        draw M scenarios (h_m ~ b, uniforms u_m,0 .. u_m,T)           # common to every candidate
+        for v in C, m = 1..M:                                          # all K x M rows at once
+            snapshot v, then follow the base policy, observing O1 at step t iff u_m,t < P(O1 | view, h_m),
+            until the scenario's stop rule ends the search (or T snapshots)
+            cost(v, m) = sum of the snapshot and motion costs paid
+        return argmin_v mean_m cost(v, m)
+
+The objective is the one the evaluation measures: the expected snapshot and motion cost until the
+stop rule (``zoom1-positive`` or ``confidence``) ends the search. With exact Q values the rollout
+policy is never worse than its base (the cost improvement property); the M scenarios are common
+random numbers across the candidates, so their differences are estimated with far less noise than
+their values. The base policy is :class:`~armsearch.planners.heuristics.GreedyPlanner` (expected
+information gain per unit cost), evaluated for all rows at once with two sparse products per step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from armsearch.planners.base import Decision
+from armsearch.planners.heuristics import GreedyPlanner, binary_entropy
+from armsearch.pomdp.errors import ModelError
+from armsearch.search.structured import HOME, SearchModel
+from armsearch.search.values import final_rewards
+
+#: Default number of viewpoints per zoom level tried besides the base policy's choice, scenarios per
+#: candidate and simulated snapshots per scenario.
+DEFAULT_CANDIDATES = 3
+DEFAULT_ROLLOUTS = 48
+DEFAULT_HORIZON = 40
+
+
+class RolloutPlanner:
+    """The rollout algorithm over the greedy base policy (see the module docstring).
+
+    ``candidates``: viewpoints per zoom level (by the greedy score) tried besides greedy's own choice;
+    ``rollouts``: scenarios per candidate; ``horizon``: simulated snapshots per scenario (default: the
+    scenario's ``max_snapshots``). Deterministic given ``seed``; ``reseed`` sets the generator (the
+    evaluation's common random numbers).
+    """
+
+    name = "rollout"
+
+    def __init__(self, search: SearchModel, *, candidates: int = DEFAULT_CANDIDATES, rollouts: int = DEFAULT_ROLLOUTS,
+                 horizon: int | None = None, seed: int = 0) -> None:
+        if candidates < 0:
+            raise ModelError(f"rollout planner: candidates must be >= 0 per zoom level, got {candidates}")
+        if rollouts < 1:
+            raise ModelError(f"rollout planner: rollouts must be >= 1, got {rollouts}")
+        scenario = search.scenario
+        if horizon is None:
+            horizon = scenario.stop.max_snapshots if scenario is not None else DEFAULT_HORIZON
+        if horizon < 1:
+            raise ModelError(f"rollout planner: horizon must be >= 1 snapshot, got {horizon}")
+        self.search = search
+        self.candidates = int(candidates)
+        self.rollouts = int(rollouts)
+        self.horizon = int(horizon)
+        self.base = GreedyPlanner(search)
+        self.rng = np.random.default_rng(seed)
+        self._excess = search.seen_excess.tocsr()  # D (V, H)
+        self._entropy = self.base._entropy_excess
+        levels = search.viewpoints.level
+        self._zooms = [np.flatnonzero(levels == z) for z in np.unique(levels)]
+        self.rule = scenario.stop.rule if scenario is not None else "zoom1-positive"
+        self.confidence = scenario.stop.confidence if scenario is not None else 0.95
+        self._stops = levels == levels.min()
+        self._membership_t = search.placements.membership.T.tocsr()  # (N, P)
+        self.last_costs: dict[int, float] = {}
+
+    def reseed(self, rng: np.random.Generator) -> None:
+        """Use ``rng`` for the scenarios from now on (kept by :meth:`reset`)."""
+        self.rng = rng
+
+    def reset(self) -> None:
+        """Nothing carries over between episodes but the generator."""
+        self.last_costs = {}
+
+    # ------------------------------------------------------------------ the base policy, batched
+    def _costs(self, poses: np.ndarray) -> np.ndarray:
+        """Snapshot + motion cost from each row's pose to every viewpoint, (R, V)."""
+        search = self.search
+        if search.motion_cost_per_m == 0:
+            return np.full((poses.size, search.n_viewpoints), search.snapshot_cost)
+        d = search.viewpoints.positions_m[None, :, :] - search.pose_positions_m[poses + 1][:, None, :]
+        return search.snapshot_cost + search.motion_cost_per_m * np.sqrt(np.einsum("rvk,rvk->rv", d, d))
+
+    def _base_scores(self, beliefs: np.ndarray, poses: np.ndarray) -> np.ndarray:
+        """Greedy's information gain per unit cost for every row and viewpoint, (R, V)."""
+        fa = self.search.detection.false_alarm
+        p_seen = np.clip(fa + np.asarray(self._excess @ beliefs.T).T, 0.0, 1.0)
+        conditional = self.base._h2_false_alarm + np.asarray(self._entropy @ beliefs.T).T
+        gain = np.maximum(binary_entropy(p_seen) - conditional, 0.0)
+        return np.where(gain >= self.base.min_gain_bits, gain / np.maximum(self._costs(poses), self.base.min_cost),
+                        -np.inf)
+
+    def _candidates(self, belief: np.ndarray, pose: int) -> np.ndarray:
+        scores = self._base_scores(belief[None, :], np.array([pose]))[0]
+        chosen = [int(self.base.plan(belief, pose).viewpoint or np.argmax(scores))]
+        for ids in self._zooms:
+            finite = ids[np.isfinite(scores[ids])]
+            if finite.size:
+                top = finite[np.argsort(-scores[finite], kind="stable")[: self.candidates]]
+                chosen += top.tolist()
+        return np.array(list(dict.fromkeys(chosen)), dtype=np.int64)
+
+    # ------------------------------------------------------------------ planning
+    def plan(self, belief: np.ndarray, pose: int) -> Decision:
+        search = self.search
+        b = np.asarray(belief, dtype=float)
+        if b.shape != (search.n_hypotheses,) or not (np.all(np.isfinite(b)) and np.all(b >= 0) and b.sum() > 0):
+            raise ModelError(f"{search.name}: a belief over hypotheses needs {search.n_hypotheses} finite, "
+                             "non-negative entries, not all zero")
+        if not HOME <= pose < search.n_viewpoints:
+            raise ModelError(f"camera pose {pose} is neither HOME ({HOME}) nor a viewpoint "
+                             f"0..{search.n_viewpoints - 1}")
+        b = b / b.sum()
+        if self.base.plan(b, pose).is_final:
+            return Decision()  # nothing worth looking at, for the base policy either
+        candidates = self._candidates(b, pose)
+        if candidates.size == 1:
+            self.last_costs = {int(candidates[0]): float("nan")}
+            return Decision(viewpoint=int(candidates[0]))
+        costs = self.simulate(b, pose, candidates)
+        self.last_costs = dict(zip(candidates.tolist(), costs.tolist(), strict=True))
+        return Decision(viewpoint=int(candidates[int(np.argmin(costs))]))
+
+    def simulate(self, belief: np.ndarray, pose: int, first: np.ndarray) -> np.ndarray:
+        """Mean cost until the stop rule of snapshot ``first[c]`` followed by the base policy, per candidate,
+        over the same ``rollouts`` scenarios (truths from ``belief``, one uniform per simulated step)."""
+        costs, _ = self.simulate_rows(belief, pose, first)
+        return costs.reshape(first.size, self.rollouts).mean(axis=1)
+
+    def simulate_rows(self, belief: np.ndarray, pose: int, first: np.ndarray | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """Per row (candidate-major, ``rollouts`` rows per candidate): the snapshot and motion cost paid
+        until the search ends, and the scenario's discounted return (snapshot rewards, then the final
+        reward of the last belief: stop for the mode reward, the best declaration for declare). The
+        first snapshot is ``first[c]`` (None: the base policy's own choice, one candidate)."""
+        search, m = self.search, self.rollouts
+        truths = self.rng.choice(search.n_hypotheses, size=m, p=belief)
+        uniforms = self.rng.random((m, self.horizon))
+        k = 1 if first is None else first.size
+        rows = k * m
+        beliefs = np.broadcast_to(belief, (rows, belief.size)).copy()
+        poses = np.full(rows, pose, dtype=np.int64)
+        truth = np.tile(truths, k)
+        noise = np.tile(uniforms, (k, 1))
+        active = np.ones(rows, dtype=bool)
+        if first is None:
+            scores = self._base_scores(beliefs[:1], poses[:1])
+            if not np.isfinite(scores.max()):
+                return np.zeros(rows), final_rewards(search, beliefs).max(axis=1)
+            actions = np.full(rows, int(np.argmax(scores[0])), dtype=np.int64)
+        else:
+            actions = np.repeat(first, m)
+        cost = np.zeros(rows)
+        gain = np.zeros(rows)  # discounted return so far
+        weight = np.ones(rows)  # gamma ** step
+        gamma, mode = search.discount, search.reward_kind == "mode"
+        fa = search.detection.false_alarm
+        for step in range(self.horizon):
+            live = np.flatnonzero(active)
+            if live.size == 0:
+                break
+            views = actions[live]
+            paid = self._costs(poses[live])[np.arange(live.size), views]
+            cost[live] += paid
+            reward = -paid + (search.declare_correct * beliefs[live].max(axis=1) if mode else 0.0)
+            gain[live] += weight[live] * reward
+            weight[live] *= gamma
+            excess = self._excess[views].toarray()  # (L, H): P(O1 | v, h) - false_alarm
+            seen = noise[live, step] < fa + excess[np.arange(live.size), truth[live]]
+            likelihood = np.where(seen[:, None], fa + excess, 1.0 - fa - excess)
+            posterior = beliefs[live] * likelihood
+            posterior /= posterior.sum(axis=1, keepdims=True)
+            beliefs[live] = posterior
+            poses[live] = views
+            ended = self._ended(posterior, views, seen)
+            active[live[ended]] = False
+            going = live[~ended]
+            if going.size:
+                scores = self._base_scores(beliefs[going], poses[going])
+                stuck = ~np.isfinite(scores.max(axis=1))
+                active[going[stuck]] = False  # the base policy ends the search
+                actions[going] = np.argmax(scores, axis=1)
+        gain += weight * final_rewards(search, beliefs).max(axis=1)
+        return cost, gain
+
+    def _ended(self, posteriors: np.ndarray, views: np.ndarray, seen: np.ndarray) -> np.ndarray:
+        """The scenario's stop rule after each row's snapshot."""
+        if self.rule == "zoom1-positive":
+            return seen & self._stops[views]
+        search = self.search
+        marginals = np.asarray(self._membership_t @ posteriors[:, : search.placements.n_placements].T).T
+        best = np.maximum(marginals.max(axis=1), posteriors[:, search.absent_index])
+        return best >= self.confidence
+
