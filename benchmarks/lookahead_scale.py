@@ -1,10 +1,11 @@
 """How the ``lookahead`` planner scales with the lattice: time and memory per decision.
 
 The scenario is the built-in seed box (a 2x1 object, zooms 1x1, 3x3 and 5x5, space reduction of
-the zoom-1 views) on an n x n lattice. With the built-in discount 0.95 a search of a large table is
-not worth its snapshot costs (from 20 x 20 on, the planner rightly stops at once), so the episodes
-here use ``--discount`` (default 0.999), under which the planner searches at every size; the tree
-it builds per decision, and so the time, is the same either way. Every decision of ``--episodes``
+the zoom-1 views) on an n x n lattice. With the built-in discount 0.95 the tree alone would end the
+search at once from 20 x 20 on (its few snapshots cannot see the search pay off; the planner's
+greedy-rollout floor then searches on, which adds the rollouts' time to those decisions), so the
+episodes here use ``--discount`` (default 0.999), under which the tree itself searches at every
+size and the time measured is the tree's. Every decision of ``--episodes``
 searches (at most ``--snapshots`` snapshots each) is timed with the planner's default settings;
 memory is the peak of Python allocations (tracemalloc, numpy included) during a few decisions
 timed separately, plus what the planner keeps between decisions (index arrays, view cache).
