@@ -17,6 +17,7 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from armsearch.evaluation.metrics import EpisodeRecord, MetricsError, planner_names
@@ -59,18 +60,24 @@ def success_by_budget(records: Sequence[EpisodeRecord], budgets: np.ndarray) -> 
     return np.searchsorted(right, np.asarray(budgets, dtype=float), side="right") / snapshots.size
 
 
+def _label_fractions(ax: Axes, xlabel: str, ylabel: str, title: str) -> None:
+    """Labels, a [0, 1] fraction axis, grid and legend of a per-planner step plot."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_ylim(0.0, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    ax.set_title(title)
+
+
 def plot_snapshots_cdf(records: Sequence[EpisodeRecord], path: str | Path) -> Path:
     """The empirical CDF of snapshots per episode, per planner."""
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     for name, group in _groups(records).items():
         x, p = empirical_cdf([r.snapshots for r in group])
         ax.step(np.concatenate([[0.0], x]), np.concatenate([[0.0], p]), where="post", label=name)
-    ax.set_xlabel("snapshots per episode")
-    ax.set_ylabel("fraction of episodes with at most that many")
-    ax.set_ylim(0.0, 1.02)
-    ax.grid(alpha=0.3)
-    ax.legend()
-    ax.set_title("snapshots: empirical CDF")
+    _label_fractions(ax, "snapshots per episode", "fraction of episodes with at most that many",
+                     "snapshots: empirical CDF")
     return _save(fig, path)
 
 
@@ -82,12 +89,8 @@ def plot_success_by_budget(records: Sequence[EpisodeRecord], path: str | Path) -
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     for name, group in groups.items():
         ax.step(budgets, success_by_budget(group, budgets), where="post", label=name)
-    ax.set_xlabel("snapshot budget k")
-    ax.set_ylabel("fraction right with at most k snapshots")
-    ax.set_ylim(0.0, 1.02)
-    ax.grid(alpha=0.3)
-    ax.legend()
-    ax.set_title("success rate by snapshot budget")
+    _label_fractions(ax, "snapshot budget k", "fraction right with at most k snapshots",
+                     "success rate by snapshot budget")
     return _save(fig, path)
 
 
