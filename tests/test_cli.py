@@ -72,9 +72,9 @@ def test_malformed_file_gives_one_line_error_with_line_number(tmp_path: Path) ->
 
 def test_missing_file_and_unknown_solver(tiger_file: Path, tmp_path: Path) -> None:
     result = runner.invoke(app, ["solve", str(tmp_path / "nope.pomdp")])
-    assert result.exit_code == 2 and "no such file" in result.output
+    assert result.exit_code == 2 and "no such file" in " ".join(result.output.split())  # rich wraps at the path
     result = runner.invoke(app, ["solve", str(tiger_file), "--solver", "magic"])
-    assert result.exit_code == 2 and "unknown solver 'magic'" in result.output
+    assert result.exit_code == 2 and "unknown solver 'magic'" in " ".join(result.output.split())
 
 
 def test_policy_for_another_model_is_refused(tiger_file: Path, tmp_path: Path) -> None:
@@ -86,7 +86,7 @@ def test_policy_for_another_model_is_refused(tiger_file: Path, tmp_path: Path) -
     AlphaVectorPolicy(np.zeros((1, 5)), np.array([0])).save(other)
     result = runner.invoke(app, ["simulate", str(tiger_file), "--policy", str(other)])
     assert result.exit_code == 2
-    assert "5 states but the model has 2" in result.output
+    assert "5 states but the model has 2" in " ".join(result.output.split())
 
 
 def test_discount_one_file_is_refused_with_advice(tmp_path: Path) -> None:

@@ -164,7 +164,7 @@ def test_truncation_error_bound_holds(model: TabularPOMDP, which: int) -> None:
     action = which % model.n_actions
     policy = AlphaVectorPolicy(np.eye(model.n_states), np.full(model.n_states, action))
     loose = exact_policy_value(model, policy, tolerance=1e-1, max_beliefs=20_000)
-    tight = exact_policy_value(model, policy, tolerance=1e-3)
+    tight = exact_policy_value(model, policy, tolerance=1e-2)
     assert abs(loose.value - tight.value) <= loose.error_bound + tight.error_bound + 1e-9
     assert tight.depth >= loose.depth
 

@@ -25,14 +25,19 @@ def test_candidates_include_the_base_choice_and_each_zoom() -> None:
 
 
 def test_choice_minimizes_the_simulated_cost_and_is_reproducible() -> None:
-    first = RolloutPlanner(BUILT_IN, rollouts=16, seed=4)
-    again = RolloutPlanner(BUILT_IN, rollouts=16, seed=4)
+    first = RolloutPlanner(BUILT_IN, rollouts=16, margin=None, seed=4)
+    again = RolloutPlanner(BUILT_IN, rollouts=16, margin=None, seed=4)
     decision = first.plan(BUILT_IN.prior, HOME)
     assert again.plan(BUILT_IN.prior, HOME) == decision
     costs = first.last_costs
     assert decision.viewpoint == min(costs, key=costs.get)
     # every simulated search pays at least one snapshot and at most the horizon
     assert all(BUILT_IN.snapshot_cost <= c <= first.horizon * BUILT_IN.snapshot_cost for c in costs.values())
+    # with the default margin it leaves greedy's choice only for a candidate that costs less
+    cautious = RolloutPlanner(BUILT_IN, rollouts=16, seed=4)
+    choice = cautious.plan(BUILT_IN.prior, HOME).viewpoint
+    base = GreedyPlanner(BUILT_IN).plan(BUILT_IN.prior, HOME).viewpoint
+    assert choice == base or cautious.last_costs[choice] < cautious.last_costs[base]
 
 
 def test_simulated_cost_matches_greedy_episodes() -> None:
@@ -72,3 +77,27 @@ def test_bad_options_are_refused() -> None:
         RolloutPlanner(BUILT_IN, horizon=0)
     with pytest.raises(ModelError, match="pose"):
         RolloutPlanner(BUILT_IN).plan(BUILT_IN.prior, BUILT_IN.n_viewpoints)
+
+
+def test_an_unreachable_margin_is_the_greedy_policy() -> None:
+    cautious = RolloutPlanner(BUILT_IN, rollouts=8, margin=1e9, seed=3)
+    greedy = GreedyPlanner(BUILT_IN)
+    rng = np.random.default_rng(5)
+    truth = sample_truth(BUILT_IN, rng)
+    episode = run_episode(BUILT_IN, cautious, ModelSensor(BUILT_IN, truth, rng), truth)
+    for step, belief in zip(episode.steps, [BUILT_IN.prior] + [s.belief for s in episode.steps], strict=False):
+        pose = HOME if step.index == 0 else episode.steps[step.index - 1].viewpoint
+        assert step.viewpoint == greedy.plan(belief, pose).viewpoint
+
+
+def test_declarations_are_judged_against_each_row_truth() -> None:
+    planner = RolloutPlanner(BUILT_IN, rollouts=4)
+    closeups = np.flatnonzero(BUILT_IN.viewpoints.level == BUILT_IN.viewpoints.level.min())
+    view = int(closeups[0])
+    block = int(BUILT_IN.viewpoints.centre[view])
+    covering = np.flatnonzero(BUILT_IN.placements.membership.toarray()[:, block] > 0)
+    elsewhere = np.flatnonzero(BUILT_IN.placements.membership.toarray()[:, block] == 0)
+    truth = np.array([covering[0], elsewhere[0], BUILT_IN.absent_index])
+    beliefs = np.tile(BUILT_IN.prior, (3, 1))
+    wrong = planner._wrong(beliefs, truth, np.ones(3, dtype=bool), np.full(3, view))
+    assert wrong.tolist() == [False, True, True]

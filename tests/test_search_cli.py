@@ -69,13 +69,14 @@ def test_policy_for_another_scenario_is_refused(tmp_path: Path) -> None:
     other = scenario_file(tmp_path, lattice={"rows": 5})
     result = runner.invoke(app, ["run", str(other), "--policy", str(policy)])
     assert result.exit_code == 2
-    assert "solved for another scenario" in result.output and "Traceback" not in result.output
+    assert "solved for another scenario" in " ".join(result.output.split()) and "Traceback" not in result.output
 
 
 def test_export_refuses_the_belief_reward_and_says_what_to_use(tmp_path: Path) -> None:
     result = runner.invoke(app, ["export", "--format", "pomdp", "-o", str(tmp_path / "x.pomdp")])
     assert result.exit_code == 2
-    assert "belief-dependent" in result.output and 'kind = "declare"' in result.output
+    text = " ".join(result.output.split())  # rich wraps long lines
+    assert "belief-dependent" in text and 'kind = "declare"' in text
     assert not (tmp_path / "x.pomdp").exists()
 
 

@@ -887,7 +887,7 @@ class LookaheadPlanner:
         start = self.floor.base.plan(belief, pose)
         if start.is_final:
             return decision, end
-        _, returns = self.floor.simulate_rows(belief, pose, np.array([start.viewpoint]))
+        _, returns, _ = self.floor.simulate_rows(belief, pose, np.array([start.viewpoint]))
         mean = float(returns.mean())
         spread = 2.0 * float(returns.std(ddof=1)) / math.sqrt(returns.size) if returns.size > 1 else 0.0
         return (start if mean - spread > end else decision), mean

@@ -12,14 +12,18 @@ scheduling problems" (J. Heuristics 5, 1999), applied to the search POMDP of Sil
             snapshot v, then follow the base policy, observing O1 at step t iff u_m,t < P(O1 | view, h_m),
             until the scenario's stop rule ends the search (or T snapshots)
             cost(v, m) = sum of the snapshot and motion costs paid
-        return argmin_v mean_m cost(v, m)
+        return the base policy's choice, unless a candidate beats it by ``margin`` paired standard errors
 
 The objective is the one the evaluation measures: the expected snapshot and motion cost until the
-stop rule (``zoom1-positive`` or ``confidence``) ends the search. With exact Q values the rollout
-policy is never worse than its base (the cost improvement property); the M scenarios are common
-random numbers across the candidates, so their differences are estimated with far less noise than
-their values. The base policy is :class:`~armsearch.planners.heuristics.GreedyPlanner` (expected
-information gain per unit cost), evaluated for all rows at once with two sparse products per step.
+stop rule (``zoom1-positive`` or ``confidence``) ends the search, plus ``wrong_penalty`` per wrong
+declaration (default 0). The margin guards against the winner's curse: the argmin over a dozen noisy
+estimates is biased towards the luckiest, and measured on 100 paired 10 x 10 episodes, the plain
+argmin took 2.2 more snapshots than greedy where a margin of 2 ties it (+0.07 [-0.49, +0.63]).
+With exact Q values the rollout policy is never worse than its base (the cost improvement
+property); the M scenarios are common random numbers across the candidates, so their differences
+are estimated with far less noise than their values. The base policy is
+:class:`~armsearch.planners.heuristics.GreedyPlanner` (expected information gain per unit cost),
+evaluated for all rows at once with two sparse products per step.
 """
 
 from __future__ import annotations
@@ -37,6 +41,8 @@ from armsearch.search.values import final_rewards
 DEFAULT_CANDIDATES = 3
 DEFAULT_ROLLOUTS = 48
 DEFAULT_HORIZON = 40
+#: Standard errors by which a candidate must beat the base policy's choice (paired) to be taken.
+DEFAULT_MARGIN = 2.0
 
 
 class RolloutPlanner:
@@ -44,14 +50,17 @@ class RolloutPlanner:
 
     ``candidates``: viewpoints per zoom level (by the greedy score) tried besides greedy's own choice;
     ``rollouts``: scenarios per candidate; ``horizon``: simulated snapshots per scenario (default: the
-    scenario's ``max_snapshots``). Deterministic given ``seed``; ``reseed`` sets the generator (the
-    evaluation's common random numbers).
+    scenario's ``max_snapshots``); ``margin``: paired standard errors a candidate must win by (None:
+    plain argmin); ``wrong_penalty``: cost of a wrong declaration, in snapshot-cost units.
+    Deterministic given ``seed``; ``reseed`` sets the generator (the evaluation's common random
+    numbers).
     """
 
     name = "rollout"
 
     def __init__(self, search: SearchModel, *, candidates: int = DEFAULT_CANDIDATES, rollouts: int = DEFAULT_ROLLOUTS,
-                 horizon: int | None = None, seed: int = 0) -> None:
+                 horizon: int | None = None, margin: float | None = DEFAULT_MARGIN,
+                 wrong_penalty: float = 0.0, seed: int = 0) -> None:
         if candidates < 0:
             raise ModelError(f"rollout planner: candidates must be >= 0 per zoom level, got {candidates}")
         if rollouts < 1:
@@ -65,6 +74,10 @@ class RolloutPlanner:
         self.candidates = int(candidates)
         self.rollouts = int(rollouts)
         self.horizon = int(horizon)
+        self.margin = None if margin is None else float(margin)
+        if wrong_penalty < 0:
+            raise ModelError(f"rollout planner: wrong_penalty must be >= 0, got {wrong_penalty}")
+        self.wrong_penalty = float(wrong_penalty)
         self.base = GreedyPlanner(search)
         self.rng = np.random.default_rng(seed)
         self._excess = search.seen_excess.tocsr()  # D (V, H)
@@ -74,7 +87,8 @@ class RolloutPlanner:
         self.rule = scenario.stop.rule if scenario is not None else "zoom1-positive"
         self.confidence = scenario.stop.confidence if scenario is not None else 0.95
         self._stops = levels == levels.min()
-        self._membership_t = search.placements.membership.T.tocsr()  # (N, P)
+        self._membership = search.placements.membership.tocsr()  # (P, N)
+        self._membership_t = self._membership.T.tocsr()  # (N, P)
         self.last_costs: dict[int, float] = {}
 
     def reseed(self, rng: np.random.Generator) -> None:
@@ -130,22 +144,35 @@ class RolloutPlanner:
         if candidates.size == 1:
             self.last_costs = {int(candidates[0]): float("nan")}
             return Decision(viewpoint=int(candidates[0]))
-        costs = self.simulate(b, pose, candidates)
+        rows, _, wrong = self.simulate_rows(b, pose, candidates)
+        per_scenario = (rows + self.wrong_penalty * wrong).reshape(candidates.size, self.rollouts)
+        costs = per_scenario.mean(axis=1)
         self.last_costs = dict(zip(candidates.tolist(), costs.tolist(), strict=True))
-        return Decision(viewpoint=int(candidates[int(np.argmin(costs))]))
+        if self.margin is None:
+            return Decision(viewpoint=int(candidates[int(np.argmin(costs))]))
+        # leave the base policy's choice (row 0) only for a candidate that is better with confidence:
+        # the paired (common random numbers) mean difference plus `margin` standard errors below 0
+        differences = per_scenario[1:] - per_scenario[0]
+        spread = differences.std(axis=1, ddof=1) / np.sqrt(self.rollouts) if self.rollouts > 1 else 0.0
+        better = differences.mean(axis=1) + self.margin * spread < 0
+        if not better.any():
+            return Decision(viewpoint=int(candidates[0]))
+        choice = 1 + int(np.argmin(np.where(better, costs[1:], np.inf)))
+        return Decision(viewpoint=int(candidates[choice]))
 
     def simulate(self, belief: np.ndarray, pose: int, first: np.ndarray) -> np.ndarray:
         """Mean cost until the stop rule of snapshot ``first[c]`` followed by the base policy, per candidate,
         over the same ``rollouts`` scenarios (truths from ``belief``, one uniform per simulated step)."""
-        costs, _ = self.simulate_rows(belief, pose, first)
+        costs, _, _ = self.simulate_rows(belief, pose, first)
         return costs.reshape(first.size, self.rollouts).mean(axis=1)
 
     def simulate_rows(self, belief: np.ndarray, pose: int, first: np.ndarray | None = None
-                      ) -> tuple[np.ndarray, np.ndarray]:
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per row (candidate-major, ``rollouts`` rows per candidate): the snapshot and motion cost paid
         until the search ends, and the scenario's discounted return (snapshot rewards, then the final
-        reward of the last belief: stop for the mode reward, the best declaration for declare). The
-        first snapshot is ``first[c]`` (None: the base policy's own choice, one candidate)."""
+        reward of the last belief: stop for the mode reward, the best declaration for declare), and whether
+        the search's declaration (as :mod:`armsearch.search.stopping` makes it) is wrong for that row's
+        truth. The first snapshot is ``first[c]`` (None: the base policy's own choice, one candidate)."""
         search, m = self.search, self.rollouts
         truths = self.rng.choice(search.n_hypotheses, size=m, p=belief)
         uniforms = self.rng.random((m, self.horizon))
@@ -159,11 +186,13 @@ class RolloutPlanner:
         if first is None:
             scores = self._base_scores(beliefs[:1], poses[:1])
             if not np.isfinite(scores.max()):
-                return np.zeros(rows), final_rewards(search, beliefs).max(axis=1)
+                return np.zeros(rows), final_rewards(search, beliefs).max(axis=1), self._wrong(
+                    beliefs, truth, np.zeros(rows, dtype=bool), poses)
             actions = np.full(rows, int(np.argmax(scores[0])), dtype=np.int64)
         else:
             actions = np.repeat(first, m)
         cost = np.zeros(rows)
+        by_rule = np.zeros(rows, dtype=bool)
         gain = np.zeros(rows)  # discounted return so far
         weight = np.ones(rows)  # gamma ** step
         gamma, mode = search.discount, search.reward_kind == "mode"
@@ -187,6 +216,7 @@ class RolloutPlanner:
             poses[live] = views
             ended = self._ended(posterior, views, seen)
             active[live[ended]] = False
+            by_rule[live[ended]] = True
             going = live[~ended]
             if going.size:
                 scores = self._base_scores(beliefs[going], poses[going])
@@ -194,7 +224,25 @@ class RolloutPlanner:
                 active[going[stuck]] = False  # the base policy ends the search
                 actions[going] = np.argmax(scores, axis=1)
         gain += weight * final_rewards(search, beliefs).max(axis=1)
-        return cost, gain
+        return cost, gain, self._wrong(beliefs, truth, by_rule, poses)
+
+    def _wrong(self, beliefs: np.ndarray, truth: np.ndarray, by_rule: np.ndarray, poses: np.ndarray) -> np.ndarray:
+        """Whether each row's declaration is wrong: the positive close-up's block when the zoom1-positive
+        rule ended it, else the block most likely covered (or absent, when likelier)."""
+        search = self.search
+        n_p = search.placements.n_placements
+        marginals = np.asarray(self._membership_t @ beliefs[:, :n_p].T).T  # (R, N)
+        block = np.argmax(marginals, axis=1)
+        says_absent = beliefs[:, search.absent_index] > marginals[np.arange(block.size), block]
+        if self.rule == "zoom1-positive":
+            closeup = by_rule & (poses >= 0)
+            block = np.where(closeup, search.viewpoints.centre[np.maximum(poses, 0)], block)
+            says_absent &= ~closeup
+        is_absent = truth == search.absent_index
+        covers = np.zeros(truth.size, dtype=bool)
+        placed = ~is_absent
+        covers[placed] = np.asarray(self._membership[truth[placed], block[placed]]).ravel() > 0
+        return np.where(says_absent, ~is_absent, ~covers)
 
     def _ended(self, posteriors: np.ndarray, views: np.ndarray, seen: np.ndarray) -> np.ndarray:
         """The scenario's stop rule after each row's snapshot."""
