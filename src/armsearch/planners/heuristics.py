@@ -148,9 +148,12 @@ class GreedyPlanner:
 
     def information_gain(self, belief: np.ndarray) -> np.ndarray:
         """IG(v) in bits for every viewpoint, shape (V,); the belief is normalized first."""
-        b = _normalized(self.search, belief)
-        p_seen = np.clip(self.search.detection.false_alarm + self._excess @ b, 0.0, 1.0)
-        conditional = self._h2_false_alarm + self._entropy_excess @ b
+        return self.information_gains(_normalized(self.search, belief)[None, :])[0]
+
+    def information_gains(self, beliefs: np.ndarray) -> np.ndarray:
+        """IG(v) in bits for rows of normalized beliefs (R, H), shape (R, V): two sparse products."""
+        p_seen = np.clip(self.search.detection.false_alarm + np.asarray(self._excess @ beliefs.T).T, 0.0, 1.0)
+        conditional = self._h2_false_alarm + np.asarray(self._entropy_excess @ beliefs.T).T
         return np.maximum(binary_entropy(p_seen) - conditional, 0.0)
 
     def plan(self, belief: np.ndarray, pose: int) -> Decision:

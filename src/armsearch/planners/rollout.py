@@ -31,7 +31,7 @@ from __future__ import annotations
 import numpy as np
 
 from armsearch.planners.base import Decision
-from armsearch.planners.heuristics import GreedyPlanner, binary_entropy
+from armsearch.planners.heuristics import GreedyPlanner
 from armsearch.pomdp.errors import ModelError
 from armsearch.search.structured import HOME, SearchModel
 from armsearch.search.values import final_rewards
@@ -81,7 +81,6 @@ class RolloutPlanner:
         self.base = GreedyPlanner(search)
         self.rng = np.random.default_rng(seed)
         self._excess = search.seen_excess.tocsr()  # D (V, H)
-        self._entropy = self.base._entropy_excess
         levels = search.viewpoints.level
         self._zooms = [np.flatnonzero(levels == z) for z in np.unique(levels)]
         self.rule = scenario.stop.rule if scenario is not None else "zoom1-positive"
@@ -110,10 +109,7 @@ class RolloutPlanner:
 
     def _base_scores(self, beliefs: np.ndarray, poses: np.ndarray) -> np.ndarray:
         """Greedy's information gain per unit cost for every row and viewpoint, (R, V)."""
-        fa = self.search.detection.false_alarm
-        p_seen = np.clip(fa + np.asarray(self._excess @ beliefs.T).T, 0.0, 1.0)
-        conditional = self.base._h2_false_alarm + np.asarray(self._entropy @ beliefs.T).T
-        gain = np.maximum(binary_entropy(p_seen) - conditional, 0.0)
+        gain = self.base.information_gains(beliefs)
         return np.where(gain >= self.base.min_gain_bits, gain / np.maximum(self._costs(poses), self.base.min_cost),
                         -np.inf)
 
