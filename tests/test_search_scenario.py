@@ -232,3 +232,29 @@ def test_scenario_is_immutable() -> None:
     with pytest.raises(ValidationError, match="frozen"):
         s.lattice.rows = 3  # type: ignore[misc]
     assert isinstance(s, Scenario)
+
+
+NETWORK_TABLES = """
+[network]
+prior = 0.25
+[network.states]
+colour = ["none", "weak", "strong"]
+[network.tables.colour]
+present = [[0.1, 0.2, 0.7]]
+
+[intervals]
+n = [[3, 4]]
+"""
+
+
+def test_detection_model_file_carries_the_learned_network(tmp_path: Path) -> None:
+    (tmp_path / "detection.toml").write_text(DETECTION_FILE + NETWORK_TABLES)
+    path = tmp_path / "scenario.toml"
+    path.write_text(_with_detection_model(SEED_TEXT, "detection.toml"))
+    s = load_scenario(path)
+    assert s.detection.network == {"prior": 0.25, "states": {"colour": ["none", "weak", "strong"]},
+                                   "tables": {"colour": {"present": [[0.1, 0.2, 0.7]]}}}
+    again = parse_scenario(s.to_toml())  # written as nested [detection.network.*] tables
+    assert again.detection.network == s.detection.network
+    assert again.model_dump() == s.model_dump()
+    assert default_scenario().detection.network is None

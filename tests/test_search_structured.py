@@ -228,3 +228,19 @@ def test_large_lattices_build(n: int) -> None:
     search = scenario(lattice={"rows": n, "cols": n})
     assert search.placements.n_placements == 2 * n * (n - 1)
     assert search.n_viewpoints == n * n // 2 + 2 * n * n
+
+
+def test_restricted_model_keeps_the_named_viewpoints(seed: SearchModel) -> None:
+    keep = np.ones(seed.n_viewpoints, dtype=bool)
+    keep[[0, 7, seed.n_viewpoints - 1]] = False
+    smaller = seed.restricted(keep, "out of the arm's reach")
+    assert smaller.n_viewpoints == seed.n_viewpoints - 3
+    assert smaller.viewpoint_names == tuple(n for n, k in zip(seed.viewpoint_names, keep, strict=True) if k)
+    assert "3 viewpoint(s) removed: out of the arm's reach" in smaller.notes
+    for new, old in enumerate(np.flatnonzero(keep)):
+        for o in (SEEN, NOT_SEEN):
+            np.testing.assert_array_equal(smaller.likelihood(new, o), seed.likelihood(int(old), o))
+    with pytest.raises(ModelError, match="at least one viewpoint"):
+        seed.restricted(np.zeros(seed.n_viewpoints, dtype=bool))
+    with pytest.raises(ModelError, match="one flag per viewpoint"):
+        seed.restricted(keep[:-1])

@@ -12,7 +12,9 @@ Keys (``*`` = required; every table rejects unknown keys)::
                 default: above the table centre at the highest zoom height)
     [detection]* false_alarm, [detection.curve] "<level>" = [[max distance, P(O1)], ...] for every
                 zoom level -- or model = "detection.toml", a file (relative to the scenario file)
-                holding ``false_alarm`` and a ``[curve]`` table (and an optional ``description``)
+                holding ``false_alarm`` and a ``[curve]`` table (and an optional ``description``);
+                optional ``[detection.network]`` (file: ``[network]``): the detector's Bayesian-network
+                tables that ``armsearch calibrate fit`` learns (file only: ``[intervals]``, its record)
     [reward]    kind = "mode" | "declare"; correct = 10.0 (mode: weight of max_h b(h); declare: right),
                 wrong = -20.0 (declare only);
                 target = "block" | "placement" (what a declaration names; declare only)
@@ -101,6 +103,8 @@ class ViewpointsSpec(_Table):
 class DetectionSpec(_Table):
     false_alarm: Probability
     curve: dict[StrictStr, Curve]
+    #: The detector's learned Bayesian-network tables (written by ``armsearch calibrate fit``), or None.
+    network: dict[StrictStr, Any] | None = None
 
 
 class DetectionFileSpec(_Table):
@@ -109,6 +113,9 @@ class DetectionFileSpec(_Table):
     description: StrictStr = ""
     false_alarm: Probability
     curve: dict[StrictStr, Curve]
+    network: dict[StrictStr, Any] | None = None
+    #: The calibration's record (sample counts, interval ends); kept in the file, not used by the model.
+    intervals: dict[StrictStr, Any] | None = None
 
 
 class RewardSpec(_Table):
@@ -233,7 +240,10 @@ def _load_detection_file(table: dict[str, Any], base_dir: str | Path | None, sou
         spec = DetectionFileSpec.model_validate(data)
     except ValidationError as exc:
         raise ScenarioError(_format_errors(exc, DetectionFileSpec), str(path)) from None
-    return {"false_alarm": spec.false_alarm, "curve": spec.curve}, f"{path}: "
+    loaded: dict[str, Any] = {"false_alarm": spec.false_alarm, "curve": spec.curve}
+    if spec.network is not None:
+        loaded["network"] = spec.network
+    return loaded, f"{path}: "
 
 
 # ---------------------------------------------------------------------------- error messages
@@ -397,6 +407,21 @@ def _table(name: str, model: BaseModel, skip: tuple[str, ...] = ()) -> list[str]
     return [*lines, ""]
 
 
+def nested_toml_tables(name: str, table: Mapping[str, Any]) -> list[str]:
+    """``[name]`` with the scalar and list keys of ``table``, then one ``[name.key]`` table per nested dict."""
+    lines = [f"[{name}]"]
+    nested = {}
+    for key, value in table.items():
+        if isinstance(value, Mapping):
+            nested[key] = value
+        else:
+            lines.append(f"{_toml_string(str(key))} = {_value(value)}")
+    lines.append("")
+    for key, value in nested.items():
+        lines += nested_toml_tables(f"{name}.{_toml_string(str(key))}", value)
+    return lines
+
+
 def _to_toml(s: Scenario) -> str:
     lines = [f"name = {_value(s.name)}", f"discount = {_value(s.discount)}", ""]
     lines += _table("lattice", s.lattice)
@@ -407,6 +432,8 @@ def _to_toml(s: Scenario) -> str:
     lines += _table("viewpoints", s.viewpoints)
     lines += ["[detection]", f"false_alarm = {_value(s.detection.false_alarm)}", "", "[detection.curve]"]
     lines += [*(f"{_toml_string(k)} = {_value(c)}" for k, c in s.detection.curve.items()), ""]
+    if s.detection.network is not None:
+        lines += nested_toml_tables("detection.network", s.detection.network)
     lines += _table("reward", s.reward)
     lines += _table("costs", s.costs)
     lines += _table("stop", s.stop)

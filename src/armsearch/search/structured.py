@@ -12,7 +12,7 @@ Camera poses: pose ``-1`` (:data:`HOME`) is the home pose, ``v >= 0`` is viewpoi
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
@@ -79,6 +79,14 @@ class SearchModel:
             declare_target=scenario.reward.target,
             notes=viewpoints.notes + tuple(detection.check_against(zooms)), scenario=scenario,
         )
+
+    def restricted(self, keep: np.ndarray, reason: str = "") -> SearchModel:
+        """The same model with only the viewpoints where ``keep`` is True (e.g. those an arm can reach);
+        viewpoint names keep their meaning, indices are renumbered."""
+        viewpoints = self.viewpoints.subset(keep, reason)
+        keep = np.asarray(keep, dtype=bool)
+        return replace(self, viewpoints=viewpoints, seen_excess=sp.csr_array(self.seen_excess[np.flatnonzero(keep)]),
+                       notes=self.notes + viewpoints.notes[len(self.viewpoints.notes):])
 
     # ------------------------------------------------------------------ sizes and names
     @property

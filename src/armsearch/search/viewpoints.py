@@ -102,6 +102,19 @@ class Viewpoints:
         row, col = np.concatenate(rows), np.concatenate(cols)
         return sp.csr_array((np.ones(row.size), (row, col)), shape=(self.n_viewpoints, self.lattice.n_blocks))
 
+    def subset(self, keep: np.ndarray, reason: str = "") -> Viewpoints:
+        """The viewpoints where ``keep`` (bool, shape (V,)) is True, in the same order."""
+        keep = np.asarray(keep, dtype=bool)
+        if keep.shape != (self.n_viewpoints,):
+            raise ModelError(f"a viewpoint subset needs one flag per viewpoint ({self.n_viewpoints}), "
+                             f"got shape {keep.shape}")
+        if not keep.any():
+            raise ModelError("a viewpoint subset must keep at least one viewpoint")
+        note = (f"{int((~keep).sum())} viewpoint(s) removed" + (f": {reason}" if reason else ""),) \
+            if not keep.all() else ()
+        return Viewpoints(self.lattice, self.zooms, self.centre[keep], self.level[keep], self.view_blocks[keep],
+                          self.height_m[keep], self.notes + note)
+
     def index(self, block: int | tuple[int, int], level: int) -> int:
         """Viewpoint index of snapshot[block, level]; raises if that viewpoint was reduced away."""
         b = self.lattice.index(*block) if isinstance(block, tuple) else int(block)
