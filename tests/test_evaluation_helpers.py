@@ -187,3 +187,28 @@ def test_exact_expectation_stops_at_the_budget() -> None:
     assert snapshots == pytest.approx(1.0)
     # one look at cell 0: found (1/4) or the best of the other three (1/3 of 3/4)
     assert success == pytest.approx(0.25 + 0.75 / 3)
+
+
+def test_zoom1_positive_rule_also_ends_when_absence_is_confident() -> None:
+    search = tiny_search(1, 3, q1=0.9, false_alarm=0.01, absent=0.4, rule="zoom1-positive", confidence=0.9)
+    belief = search.prior.copy()
+    assert rule_stop(search, belief, 0, NOT_SEEN) is None  # P(absent) = 0.4
+    declaration = None
+    for step in range(12):
+        belief = search.update(belief, step % 3, NOT_SEEN)
+        declaration = rule_stop(search, belief, step % 3, NOT_SEEN)
+        if declaration is not None:
+            break
+    assert declaration is not None and declaration.target == "absent"
+    assert declaration.probability == pytest.approx(belief[search.absent_index]) and declaration.probability >= 0.9
+    assert belief[search.absent_index] >= 0.9 > search.update(belief, 0, SEEN)[search.absent_index]
+    # a zoom-1 positive still localizes, whatever the absent mass
+    positive = rule_stop(search, search.update(belief, 1, SEEN), 1, SEEN)
+    assert positive is not None and positive.target == (0, 1)
+    # the rollout planner's simulated searches end under the same rule
+    from armsearch.planners.rollout import RolloutPlanner
+
+    planner = RolloutPlanner(search, rollouts=4)
+    ended = planner._ended(belief[None, :], np.array([0]), np.array([False]))
+    assert ended.tolist() == [True]
+    assert planner._ended(search.prior[None, :], np.array([0]), np.array([False])).tolist() == [False]

@@ -365,9 +365,12 @@ def _load(name: str) -> TabularPOMDP:
         return cassandra.read_pomdp(BENCHMARKS / "valid" / name)
 
 
-def _check_against_reference(name: str, lb: float, ub: float, time_s: float) -> None:
+def _check_against_reference(name: str, lb: float, ub: float, time_s: float, iterations: int | None = None) -> None:
+    """With ``iterations``, the solver runs in its deterministic mode (work, not seconds, schedules it), so
+    the result does not depend on how loaded the machine is."""
     model = _load(name)
-    result = SARSOPSolver().solve(model, Budget(time_s=time_s, precision=1e-3))
+    solver = SARSOPSolver(deterministic=iterations is not None)
+    result = solver.solve(model, Budget(time_s=time_s, precision=1e-3, max_iterations=iterations))
     slack = 1e-3 * max(1.0, abs(lb))
     assert result.lower <= ub + slack and result.upper >= lb - slack, (
         f"{name}: our bracket [{result.lower}, {result.upper}] misses the reference [{lb}, {ub}]")
@@ -391,14 +394,17 @@ def test_heavier_references(name: str, lb: float, ub: float) -> None:
 
 
 _HARD = [r for r in _ROWS if r[0] in {"hallway.POMDP", "aloha.10.POMDP"}]
+#: Deterministic iterations that reach 1% of the reference lower bound (measured: hallway 0.9918 at 100,
+#: aloha.10 535.23 at 5), with a margin.
+_HARD_ITERATIONS = {"hallway.POMDP": 120, "aloha.10.POMDP": 8}
 
 
 @pytest.mark.slow
 @pytest.mark.benchmark_files
 @pytest.mark.parametrize(("name", "lb", "ub"), [pytest.param(n, lb, ub, id=n) for n, lb, ub, _c, _b in _HARD])
 def test_unconverged_references_reach_one_percent(name: str, lb: float, ub: float) -> None:
-    """hallway (60 s budget in the benchmark) and aloha.10 (discount 0.999): measured ~1.2 s to 1%."""
-    _check_against_reference(name, lb, ub, time_s=8.0)
+    """hallway (60 s budget in the benchmark) and aloha.10 (discount 0.999), by work, not seconds."""
+    _check_against_reference(name, lb, ub, time_s=600.0, iterations=_HARD_ITERATIONS[name])
 
 
 def test_reference_table_is_found_or_skipped() -> None:

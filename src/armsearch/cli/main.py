@@ -6,8 +6,15 @@ and warnings go to standard error. Errors a user can fix are printed as one line
 
 from __future__ import annotations
 
-from armsearch.cli import evaluate_commands, pomdp_commands, search_commands  # noqa: F401  (they register the commands)
+from armsearch.cli import (  # noqa: F401  (they register the commands)
+    evaluate_commands,
+    pomdp_commands,
+    robot_commands,
+    search_commands,
+)
 from armsearch.cli.common import app
+
+app.add_typer(robot_commands.calibrate_app, name="calibrate")
 
 __all__ = ["app", "main"]
 

@@ -16,6 +16,7 @@ from armsearch.solvers.base import Budget
 
 if TYPE_CHECKING:
     from armsearch.evaluation.episode import Episode, Step
+    from armsearch.planners.base import Planner
     from armsearch.search.planning import ScenarioPolicy
     from armsearch.search.structured import SearchModel
 
@@ -25,7 +26,7 @@ FormulationOption = Annotated[str, typer.Option(
     help="auto (camera in the action when motion is free, else in the state), camera-in-action or "
          "camera-in-state.")]
 
-BACKENDS = ("model",)
+BACKENDS = ("model", "pybullet")
 
 
 def load_search(path: Path | None) -> SearchModel:
@@ -156,23 +157,36 @@ def _print_step(step: Step) -> None:
               f"{step.max_belief:6.3f}  {step.entropy_bits:6.2f}  {step.travel_m:6.3f}", soft_wrap=True)
 
 
-def _run_search(search: SearchModel, planner_name: str, policy_file: Path | None, seed: int, time_s: float,
-                formulation: str, max_snapshots: int | None) -> Episode:
-    import numpy as np
-
-    from armsearch.evaluation.episode import ModelSensor, run_episode, sample_truth
-    from armsearch.planners import PLANNER_NAMES, make_planner, needs_offline_policy
-    from armsearch.search.planning import ScenarioPolicy
+def check_planner_name(planner_name: str) -> None:
+    from armsearch.planners import PLANNER_NAMES
 
     if planner_name not in PLANNER_NAMES:
         raise ArmsearchError(f"--planner {planner_name!r} is not one of: {', '.join(PLANNER_NAMES)}")
+
+
+def build_planner(search: SearchModel, planner_name: str, policy_file: Path | None, time_s: float,
+                  formulation: str) -> Planner:
+    """The ``--planner`` for ``search``: its offline policy from ``--policy``, or solved first when it needs one."""
+    from armsearch.planners import make_planner, needs_offline_policy
+    from armsearch.search.planning import ScenarioPolicy
+
+    check_planner_name(planner_name)
     policy = None
     if policy_file is not None:
         policy = ScenarioPolicy.load(policy_file, search)
     elif needs_offline_policy(planner_name):
         err.print(f"[dim]no --policy given: solving the scenario first ({time_s:g} s budget)[/]")
         policy = solve_policy(search, "sarsop", time_s, 1e-3, formulation)
-    planner = make_planner(planner_name, search, policy)
+    return make_planner(planner_name, search, policy)
+
+
+def _run_search(search: SearchModel, planner_name: str, policy_file: Path | None, seed: int, time_s: float,
+                formulation: str, max_snapshots: int | None) -> Episode:
+    import numpy as np
+
+    from armsearch.evaluation.episode import ModelSensor, run_episode, sample_truth
+
+    planner = build_planner(search, planner_name, policy_file, time_s, formulation)
     rng = np.random.default_rng(seed)
     truth = sample_truth(search, rng)
     out.print(f"[bold]search[/] {escape(search.name)}, planner {planner_name}, seed {seed}")
@@ -198,20 +212,40 @@ def run(
                                               "pomcp, pouct (needs pomdp_py), greedy, index, raster or "
                                               "coarse-to-fine.")] = "policy",
     backend: Annotated[str, typer.Option(help="model: observations sampled from the scenario's detection "
-                                              "model.")] = "model",
+                                              "model; pybullet: a simulated Panda with a hand camera and "
+                                              "the colour/shape detector, then the reach.")] = "model",
     seed: int = 0,
     policy: Annotated[Path | None, typer.Option(help="A policy from `armsearch plan` (else solve first).")] = None,
     time_s: Annotated[float, typer.Option("--time", help="Solver budget when no --policy is given.")] = 20.0,
     formulation: FormulationOption = "auto",
     max_snapshots: Annotated[int | None, typer.Option(help="Override the scenario's stop.max_snapshots.")] = None,
     png: Annotated[Path | None, typer.Option(help="Write the belief maps, step by step, as a PNG.")] = None,
-    gif: Annotated[Path | None, typer.Option(help="Write the belief maps as an animated GIF.")] = None,
+    gif: Annotated[Path | None, typer.Option(help="Write the belief maps as an animated GIF (pybullet: the "
+                                                  "camera image beside them).")] = None,
+    log: Annotated[Path | None, typer.Option(help="pybullet: log the run, every step and fault to this SQLite "
+                                                  "file.")] = None,
+    images: Annotated[Path | None, typer.Option(help="pybullet: folder of the logged camera images (default: "
+                                                     "next to the --log file).")] = None,
+    pixels: Annotated[int | None, typer.Option(help="pybullet: camera image side in pixels [default: 96].")]
+    = None,
     as_json: JsonOption = False,
 ) -> None:
-    """Run one simulated search: the true placement from the prior, the detector from the model."""
+    """Run one search with the true placement from the prior (pybullet: rendered pictures, then the reach)."""
     if backend not in BACKENDS:
         raise ArmsearchError(f"--backend {backend!r} is not available; backends: {', '.join(BACKENDS)}")
     search = load_search(scenario)
+    if backend == "pybullet":
+        from armsearch.cli.robot_commands import DEFAULT_PIXELS, run_pybullet
+
+        run_pybullet(search, planner_name=planner, policy_file=policy, seed=seed, time_s=time_s,
+                     formulation=formulation, max_snapshots=max_snapshots, png=png, gif=gif, log_path=log,
+                     images=images, pixels=DEFAULT_PIXELS if pixels is None else pixels, as_json=as_json)
+        return
+    robot_only = [name for name, value in (("--log", log), ("--images", images), ("--pixels", pixels))
+                  if value is not None]
+    if robot_only:
+        raise ArmsearchError(f"{', '.join(robot_only)} apply to --backend pybullet only (the model backend takes "
+                             "no pictures)")
     episode = _run_search(search, planner, policy, seed, time_s, formulation, max_snapshots)
     summary = _report(search, episode)
     _figures(search, episode, png, gif)

@@ -45,6 +45,17 @@ DEFAULT_HORIZON = 40
 DEFAULT_MARGIN = 2.0
 
 
+def stratified_truths(belief: np.ndarray, m: int, rng: np.random.Generator) -> np.ndarray:
+    """``m`` hypotheses drawn from ``belief`` by systematic sampling: one uniform offset, then evenly
+    spaced quantiles of the CDF, in random order. Each draw is still distributed as ``belief`` (the
+    estimates stay unbiased), but the truths cover the belief evenly, which removes most of the variance
+    that comes from where the object happens to be."""
+    cdf = np.cumsum(belief)
+    positions = (rng.random() + np.arange(m)) / m * cdf[-1]
+    truths = np.minimum(np.searchsorted(cdf, positions, side="right"), belief.size - 1)
+    return rng.permutation(truths)
+
+
 class RolloutPlanner:
     """The rollout algorithm over the greedy base policy (see the module docstring).
 
@@ -170,7 +181,7 @@ class RolloutPlanner:
         the search's declaration (as :mod:`armsearch.search.stopping` makes it) is wrong for that row's
         truth. The first snapshot is ``first[c]`` (None: the base policy's own choice, one candidate)."""
         search, m = self.search, self.rollouts
-        truths = self.rng.choice(search.n_hypotheses, size=m, p=belief)
+        truths = stratified_truths(belief, m, self.rng)
         uniforms = self.rng.random((m, self.horizon))
         k = 1 if first is None else first.size
         rows = k * m
@@ -231,7 +242,7 @@ class RolloutPlanner:
         block = np.argmax(marginals, axis=1)
         says_absent = beliefs[:, search.absent_index] > marginals[np.arange(block.size), block]
         if self.rule == "zoom1-positive":
-            closeup = by_rule & (poses >= 0)
+            closeup = by_rule & (poses >= 0) & (beliefs[:, search.absent_index] < self.confidence)
             block = np.where(closeup, search.viewpoints.centre[np.maximum(poses, 0)], block)
             says_absent &= ~closeup
         is_absent = truth == search.absent_index
@@ -242,8 +253,8 @@ class RolloutPlanner:
 
     def _ended(self, posteriors: np.ndarray, views: np.ndarray, seen: np.ndarray) -> np.ndarray:
         """The scenario's stop rule after each row's snapshot."""
-        if self.rule == "zoom1-positive":
-            return seen & self._stops[views]
+        if self.rule == "zoom1-positive":  # a zoom-1 positive, or confidence that the object is absent
+            return (seen & self._stops[views]) | (posteriors[:, self.search.absent_index] >= self.confidence)
         search = self.search
         marginals = np.asarray(self._membership_t @ posteriors[:, : search.placements.n_placements].T).T
         best = np.maximum(marginals.max(axis=1), posteriors[:, search.absent_index])

@@ -1,7 +1,9 @@
 """When a search stops and what it declares (the scenario's ``[stop]`` table).
 
 * ``zoom1-positive`` (the paper's rule): a positive view at zoom 1 localizes the object; the
-  declaration is that view's block.
+  declaration is that view's block. When the scenario gives the object a chance to be absent, the
+  search also ends, declaring "absent", once P(absent) >= ``confidence`` (no zoom-1 view can ever
+  confirm an absence, so without this an empty table would always run to the budget).
 * ``confidence``: stop once the best declaration is right with probability >= ``confidence``.
 * Always: the planner may end the search itself (``stop`` or a declare action), and the search
   ends after ``max_snapshots`` snapshots.
@@ -91,13 +93,14 @@ def rule_stop(search: SearchModel, belief: np.ndarray, viewpoint: int, observati
     """The declaration the scenario's stop rule makes after this snapshot, or None to go on."""
     scenario = search.scenario
     rule = scenario.stop.rule if scenario is not None else "zoom1-positive"
+    confidence = scenario.stop.confidence if scenario is not None else 0.95
     if rule == "zoom1-positive":
         lowest = int(np.min(search.viewpoints.level))
         if observation == SEEN and int(search.viewpoints.level[viewpoint]) == lowest:
             block = int(search.viewpoints.centre[viewpoint])
             probability = float(block_marginals(search, belief)[block])
             return Declaration(search.lattice.row_col(block), probability)
-        return None
+        absent = float(belief[search.absent_index])
+        return Declaration(ABSENT, absent) if absent >= confidence else None
     declaration = best_declaration(search, belief)
-    confidence = scenario.stop.confidence if scenario is not None else 0.95
     return declaration if declaration.probability >= confidence else None
