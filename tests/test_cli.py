@@ -108,3 +108,26 @@ def test_pomdpx_files_are_solved_too(tmp_path: Path) -> None:
     result = runner.invoke(app, ["solve", str(path), "--time", "5", "--json"])
     assert result.exit_code == 0, result.output
     assert last_json(result.stdout)["lower"] == pytest.approx(19.3711, abs=2e-3)
+
+
+def test_warnings_are_printed_when_raised_not_at_the_end() -> None:
+    import warnings
+
+    import typer
+
+    from armsearch.cli.common import err, user_errors
+
+    demo = typer.Typer()
+
+    @demo.command()
+    @user_errors
+    def go() -> None:
+        warnings.warn("3 viewpoint(s) removed", stacklevel=1)
+        err.print("searching")
+
+    result = CliRunner().invoke(demo, [])
+    assert result.exit_code == 0
+    text = " ".join(result.output.split())
+    assert "warning: 3 viewpoint(s) removed" in text
+    assert text.index("warning: 3 viewpoint(s) removed") < text.index("searching")
+    assert "UserWarning" not in text and "Traceback" not in text

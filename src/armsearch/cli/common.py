@@ -36,12 +36,17 @@ JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON object 
 
 
 def user_errors(command: F) -> F:
-    """Print library errors and warnings as one readable line each, never as a traceback."""
+    """Print library errors and warnings as one readable line each, never as a traceback; a warning is
+    printed when it is raised (e.g. viewpoints removed before a search starts), not at the end."""
+
+    def show(message: Warning | str, *_: Any, **__: Any) -> None:
+        err.print(f"[yellow]warning:[/] {escape(str(message))}")
 
     @functools.wraps(command)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
-        with warnings.catch_warnings(record=True) as caught:
+        with warnings.catch_warnings():
             warnings.simplefilter("always")
+            warnings.showwarning = show
             try:
                 return command(*args, **kwargs)
             except ArmsearchError as exc:
@@ -50,9 +55,6 @@ def user_errors(command: F) -> F:
             except KeyboardInterrupt:
                 err.print("[yellow]interrupted[/]")
                 raise typer.Exit(130) from None
-            finally:
-                for warning in caught:
-                    err.print(f"[yellow]warning:[/] {escape(str(warning.message))}")
 
     return wrapper  # type: ignore[return-value]
 
