@@ -125,6 +125,14 @@ def test_demo_writes_belief_maps_and_animation(tmp_path: Path) -> None:
     assert Path(summary["png"]).stat().st_size > 10_000
     assert Path(summary["gif"]).stat().st_size > 10_000
     assert json.loads((tmp_path / "demo" / "episode.json").read_text())["snapshots"] == summary["snapshots"]
+    arm = summary["arm"]  # the same policy and seed on the simulated arm: same truth, then the reach
+    assert arm["truth"] == summary["truth"] and isinstance(arm["reached"], bool)
+    assert arm["reached"] == (arm["correct"] and arm["localized"])
+    assert Path(arm["gif"]).stat().st_size > 10_000
+    assert json.loads((tmp_path / "demo" / "arm.json").read_text()) == {k: v for k, v in arm.items() if k != "gif"}
+    assert "reach at" in " ".join(result.stdout.split())
+    no_arm = runner.invoke(app, ["demo", "--time", "2", "--no-arm", "--out", str(tmp_path / "quick"), "--json"])
+    assert no_arm.exit_code == 0 and "arm" not in last_json(no_arm.stdout)
 
 
 @pytest.mark.parametrize("planner", ["lookahead", "greedy", "index", "raster", "coarse-to-fine"])

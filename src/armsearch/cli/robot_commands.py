@@ -185,8 +185,9 @@ def _planner_factory(planner_name: str, policy_file: Path | None, time_s: float,
 
 def run_pybullet(search: SearchModel, *, planner_name: str, policy_file: Path | None, seed: int, time_s: float,
                  formulation: str, max_snapshots: int | None, png: Path | None, gif: Path | None,
-                 log_path: Path | None, images: Path | None, pixels: int, as_json: bool) -> None:
-    """The ``run --backend pybullet`` command: the executive in the simulated world, printed step by step."""
+                 log_path: Path | None, images: Path | None, pixels: int, as_json: bool) -> dict[str, Any]:
+    """The ``run --backend pybullet`` command: the executive in the simulated world, printed step by step;
+    returns the summary (``--json`` prints it too)."""
     from armsearch.robot.executive import build_world_and_detector, run_robot_search, save_robot_gif
     from armsearch.robot.runlog import RunLog
 
@@ -253,3 +254,4 @@ def run_pybullet(search: SearchModel, *, planner_name: str, policy_file: Path | 
             err.print("[yellow]warning:[/] no snapshot was taken, so no GIF was written")
     if as_json:
         print_json(summary)
+    return summary

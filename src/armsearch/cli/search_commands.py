@@ -269,18 +269,33 @@ def _figures(search: SearchModel, episode: Episode, png: Path | None, gif: Path 
 def demo(
     seed: int = 3,
     time_s: Annotated[float, typer.Option("--time", help="Solver time budget in seconds.")] = 15.0,
-    out_dir: Annotated[Path, typer.Option("--out", help="Folder for the PNG and GIF.")] = Path("out/demo"),
+    out_dir: Annotated[Path, typer.Option("--out", help="Folder for the PNG and GIFs.")] = Path("out/demo"),
+    arm: Annotated[bool, typer.Option(help="Also run the search with the simulated arm (pybullet) and reach.")]
+    = True,
     as_json: JsonOption = False,
 ) -> None:
-    """The built-in scenario end to end: describe, solve, search, and draw the beliefs."""
+    """The built-in scenario end to end: describe, solve, search on the model, draw the beliefs; then the same
+    policy drives the simulated arm, which reaches for the box."""
     search = load_search(None)
     out.print(f"[bold]armsearch demo[/] — {escape(search.summary())}")
     for note in search.notes:
         out.print(f"[dim]note: {escape(note)}[/]")
-    episode = _run_search(search, "policy", None, seed, time_s, "auto", None)
-    summary = _report(search, episode)
     out_dir.mkdir(parents=True, exist_ok=True)
+    policy_file = out_dir / "policy.npz"
+    solve_policy(search, "sarsop", time_s, 1e-3, "auto").save(policy_file)
+    episode = _run_search(search, "policy", policy_file, seed, time_s, "auto", None)
+    summary = _report(search, episode)
     _figures(search, episode, out_dir / "search.png", out_dir / "search.gif")
     (out_dir / "episode.json").write_text(json.dumps(summary, indent=2))
+    result = summary | {"png": str(out_dir / "search.png"), "gif": str(out_dir / "search.gif")}
+    if arm:
+        from armsearch.cli.robot_commands import DEFAULT_PIXELS, run_pybullet
+
+        out.print("")
+        arm_summary = run_pybullet(search, planner_name="policy", policy_file=policy_file, seed=seed, time_s=time_s,
+                                   formulation="auto", max_snapshots=None, png=None, gif=out_dir / "arm.gif",
+                                   log_path=None, images=None, pixels=DEFAULT_PIXELS, as_json=False)
+        (out_dir / "arm.json").write_text(json.dumps(arm_summary, indent=2))
+        result["arm"] = arm_summary | {"gif": str(out_dir / "arm.gif")}
     if as_json:
-        print_json(summary | {"png": str(out_dir / "search.png"), "gif": str(out_dir / "search.gif")})
+        print_json(result)
