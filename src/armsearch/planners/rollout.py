@@ -18,7 +18,9 @@ The objective is the one the evaluation measures: the expected snapshot and moti
 stop rule (``zoom1-positive`` or ``confidence``) ends the search, plus ``wrong_penalty`` per wrong
 declaration (default 0). The margin guards against the winner's curse: the argmin over a dozen noisy
 estimates is biased towards the luckiest, and measured on 100 paired 10 x 10 episodes, the plain
-argmin took 2.2 more snapshots than greedy where a margin of 2 ties it (+0.07 [-0.49, +0.63]).
+argmin took 2.2 more snapshots than greedy where a margin of 2 ties it (+0.07 [-0.49, +0.63]; -0.01
+[-0.45, +0.43] once the truths came from systematic sampling). More scenarios with a smaller margin did
+not help there: 128 with a margin of 1 measured +0.55 [-0.26, +1.36].
 With exact Q values the rollout policy is never worse than its base (the cost improvement
 property); the M scenarios are common random numbers across the candidates, so their differences
 are estimated with far less noise than their values. The base policy is
