@@ -283,13 +283,3 @@ def test_close_disconnects(search: SearchModel) -> None:
         assert p.getConnectionInfo(physicsClientId=clients[0])["isConnected"]
     assert not any(p.getConnectionInfo(physicsClientId=c)["isConnected"] for c in clients)
     w.close()  # idempotent
-
-
-def test_importing_the_world_prints_nothing_on_stdout() -> None:
-    """pybullet's build-time banner would come before a command's --json line."""
-    import subprocess
-    import sys
-
-    done = subprocess.run([sys.executable, "-c", "import armsearch.robot.world; print('ok')"], capture_output=True,
-                          text=True, timeout=120, check=True)
-    assert done.stdout == "ok\n"

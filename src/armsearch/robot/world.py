@@ -47,9 +47,10 @@ from types import TracebackType
 from typing import Literal, NamedTuple
 
 import numpy as np
+import pybullet as p
+import pybullet_data
 
 from armsearch.robot import geometry
-from armsearch.robot.bullet import p, pybullet_data
 from armsearch.robot.interfaces import (
     ArmFault,
     CameraFault,
