@@ -345,3 +345,63 @@ def test_bad_report_files_give_clear_errors(tmp_path: Path) -> None:
     assert unknown.exit_code == 2 and "no run 7 (runs: 1)" in flat(unknown.output)
     refused = runner.invoke(app, ["evaluate", "--planners", "greedy", "--episodes", "2", "--out", str(other)])
     assert refused.exit_code == 2 and "--out" in refused.output and "Traceback" not in refused.output
+
+
+def _spawned_workers(parent: int) -> list[int]:
+    """Process ids of the multiprocessing workers that ``parent`` spawned (Linux /proc)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            cmdline = (entry / "cmdline").read_bytes()
+        except (OSError, IndexError, ValueError):
+            continue
+        if ppid == parent and b"spawn_main" in cmdline:
+            found.append(int(entry.name))
+    return found
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="finds the pool's workers through Linux /proc")
+def test_ctrl_c_on_a_process_pool_prints_no_traceback_and_keeps_the_chunks(tmp_path: Path) -> None:
+    """A terminal's Ctrl-C goes to the whole process group: the workers must not print tracebacks."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    database = tmp_path / "results.db"
+    command = [sys.executable, "-m", "armsearch.cli.main", "evaluate", "--planners", "greedy,rollout",
+               "--episodes", "400", "--workers", "2", "--out", str(database)]
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    assert proc.stderr is not None
+    seen = []
+    for line in proc.stderr:  # wait until the pool is being started
+        seen.append(line)
+        if "worker processes" in line:
+            break
+    for _ in range(600):  # ... and a worker is alive, then interrupt the group as a terminal would
+        if _spawned_workers(proc.pid):
+            break
+        time.sleep(0.05)
+    else:
+        pytest.fail("no worker process was started")
+    os.killpg(proc.pid, signal.SIGINT)
+    try:
+        _, rest_err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    errors = "".join(seen) + rest_err
+    assert proc.returncode == 130, errors
+    assert "Traceback" not in errors and "KeyboardInterrupt" not in errors, errors
+    assert "interrupted:" in errors and "no --out given" not in errors
+    if "planner-episodes stored" in errors:  # the run was recorded before Ctrl-C: it is in the file
+        with sqlite3.connect(database) as db:
+            assert db.execute("SELECT COUNT(*) FROM runs").fetchone()[0] == 1
+    else:
+        assert "before the run was recorded" in errors

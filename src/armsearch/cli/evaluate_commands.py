@@ -368,8 +368,10 @@ def evaluate(
 def _interrupted(store: RecordingStore | None, path: Path | None) -> NoReturn:
     """Ctrl-C: say what was kept, exit 130, no traceback."""
     run_id = None if store is None else store.run_id
-    if store is None or run_id is None:
+    if store is None:
         err.print("[yellow]interrupted:[/] nothing stored (no --out given)")
+    elif run_id is None:
+        err.print(f"[yellow]interrupted:[/] before the run was recorded; {escape(str(path))} is unchanged")
     else:
         info = store.run(run_id)
         err.print(f"[yellow]interrupted:[/] {info.stored} of {info.episodes * len(info.planners)} planner-episodes "

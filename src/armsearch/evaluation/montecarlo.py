@@ -20,8 +20,10 @@ A planner that draws random numbers of its own can be made reproducible too: if 
 
 from __future__ import annotations
 
+import contextlib
 import math
 import multiprocessing
+import signal
 import threading
 import time
 import uuid
@@ -452,21 +454,42 @@ def evaluate_planners(search: SearchModel, planner_specs: Sequence[PlannerSpecLi
 
 def _run_pool(workers: int, payload: Payload, tasks: list[Chunk],
               finished: Callable[[int, list[EpisodeRecord]], None]) -> None:
+    """Chunks on a local process pool. Ctrl-C reaches this process only: the workers start with SIGINT
+    ignored (a terminal sends it to the whole process group, and a worker interrupted while it imports
+    prints a traceback), and on any error the workers are terminated instead of finishing their chunks."""
     # spawn, not fork: the caller may run threads (a progress bar, a Dask client) that fork copies mid-lock
     context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(workers, max(1, len(tasks))), mp_context=context,
-                             initializer=_init_pool_worker, initargs=(payload,)) as pool:
-        pending = {pool.submit(run_chunk, task): task for task in tasks}
-        try:
-            while pending:
-                completed, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for future in completed:
-                    task = pending.pop(future)
-                    finished(task.start, future.result())
-        except BaseException:
-            for future in pending:
-                future.cancel()
-            raise
+    pool = ProcessPoolExecutor(max_workers=min(workers, max(1, len(tasks))), mp_context=context,
+                               initializer=_init_pool_worker, initargs=(payload,))
+    pending: dict[Any, Chunk] = {}
+    try:
+        with _sigint_ignored():  # the workers are spawned by these submits and inherit the disposition
+            pending = {pool.submit(run_chunk, task): task for task in tasks}
+        while pending:
+            completed, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for future in completed:
+                task = pending.pop(future)
+                finished(task.start, future.result())
+    except BaseException:
+        processes = list(getattr(pool, "_processes", {}).values())  # CPython keeps them there
+        pool.shutdown(wait=False, cancel_futures=True)
+        for process in processes:
+            process.terminate()
+        raise
+    pool.shutdown()
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """SIGINT ignored inside the block (main thread only; elsewhere signals cannot be set)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _run_dask(scheduler: str | Any, payload: Payload, seed: int, episodes: int, max_snapshots: int | None,
