@@ -89,6 +89,19 @@ _EAGER_TABLE_ENTRIES = 250_000
 _EVERY_DEPTH = 1 << 30
 
 
+def transition_row(model: TabularPOMDP, cache: dict[int, tuple[list[int], list[float]]], s: int, a: int
+                   ) -> tuple[list[int], list[float]]:
+    """The successors of ``s`` under ``a`` and their cumulative probabilities, as lists (cached by (a, s)):
+    sampling is then one ``bisect`` on a uniform times the last cumulative value."""
+    key = a * model.n_states + s
+    row = cache.get(key)
+    if row is None:
+        t = model.transitions[a]
+        lo, hi = t.indptr[s], t.indptr[s + 1]
+        row = cache[key] = (t.indices[lo:hi].tolist(), np.cumsum(t.data[lo:hi]).tolist())
+    return row
+
+
 class PomcpError(ArmsearchError, ValueError):
     """POMCP cannot run as asked (bad budget or options, or a belief it cannot plan from)."""
 
@@ -378,13 +391,7 @@ class POMCP:
         if self._deterministic[a] is not None:
             successors = self._successor_lists[a] = self._deterministic[a].tolist()  # type: ignore[union-attr]
             return successors[s]
-        key = a * self._n_states + s
-        row = self._transition_rows.get(key)
-        if row is None:
-            t = self.model.transitions[a]
-            lo, hi = t.indptr[s], t.indptr[s + 1]
-            row = self._transition_rows[key] = (t.indices[lo:hi].tolist(), np.cumsum(t.data[lo:hi]).tolist())
-        states, cumulative = row
+        states, cumulative = transition_row(self.model, self._transition_rows, s, a)
         return states[min(bisect.bisect_right(cumulative, self._uniform() * cumulative[-1]), len(states) - 1)]
 
     def _observation(self, s_next: int, a: int) -> int:

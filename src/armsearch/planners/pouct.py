@@ -41,7 +41,13 @@ from typing import Any
 import numpy as np
 
 from armsearch.planners.base import Decision
-from armsearch.planners.pomcp import check_budget, decision_of_action, default_max_depth, reward_range
+from armsearch.planners.pomcp import (
+    check_budget,
+    decision_of_action,
+    default_max_depth,
+    reward_range,
+    transition_row,
+)
 from armsearch.pomdp.errors import ArmsearchError
 from armsearch.pomdp.model import TabularPOMDP
 from armsearch.search.planning import FormulationChoice, build_tabular
@@ -278,13 +284,7 @@ class PouctModel:
     def sample_next_state(self, s: int, a: int) -> int:
         if self._terminal_list[s]:
             return s
-        key = a * self.model.n_states + s
-        row = self._rows.get(key)
-        if row is None:
-            t = self.model.transitions[a]
-            lo, hi = t.indptr[s], t.indptr[s + 1]
-            row = self._rows[key] = (t.indices[lo:hi].tolist(), np.cumsum(t.data[lo:hi]).tolist())
-        states, cumulative = row
+        states, cumulative = transition_row(self.model, self._rows, s, a)
         if len(states) == 1:
             return states[0]
         return states[min(bisect.bisect_right(cumulative, self.uniform() * cumulative[-1]), len(states) - 1)]
