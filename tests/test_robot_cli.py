@@ -219,6 +219,10 @@ def test_fit_refuses_to_overwrite_without_force_and_names_missing_files(tmp_path
     result = runner.invoke(app, ["calibrate", "fit", str(db), "-o", str(output), "--force"])
     assert result.exit_code == 0, result.output
     assert output.read_text() != "keep me"
+    assert output.with_suffix(".png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"  # the curves, drawn by default
+    elsewhere = tmp_path / "other.toml"
+    result = runner.invoke(app, ["calibrate", "fit", str(db), "-o", str(elsewhere), "--no-plot"])
+    assert result.exit_code == 0 and elsewhere.is_file() and not elsewhere.with_suffix(".png").exists()
     result = runner.invoke(app, ["calibrate", "fit", str(tmp_path / "none.db"), "-o", str(tmp_path / "d.toml")])
     assert result.exit_code == 2 and "no such measurements file" in " ".join(result.stderr.split())
 

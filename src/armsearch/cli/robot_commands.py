@@ -126,7 +126,9 @@ def fit(
     measurements: Annotated[Path, typer.Argument(help="A measurements file of `armsearch calibrate collect`.")],
     output: Annotated[Path, typer.Option("-o", "--output", help="The detection model file to write.")]
     = Path("detection.toml"),
-    plot: Annotated[Path | None, typer.Option(help="Plot the fitted curves with their intervals (PNG).")] = None,
+    plot: Annotated[Path | None, typer.Option(help="Where to plot the fitted curves with their intervals (PNG) "
+                                                   "[default: the output file with .png].")] = None,
+    no_plot: Annotated[bool, typer.Option("--no-plot", help="Do not draw the curves.")] = False,
     run_key: Annotated[str | None, typer.Option("--run", help="The run to fit (needed when the file holds "
                                                               "several).")] = None,
     threshold: Annotated[float, typer.Option(help="O1 iff the cue network's P(present | cues) >= this.")] = 0.5,
@@ -138,6 +140,7 @@ def fit(
 
     if output.exists() and not force:
         raise ArmsearchError(f"{output} exists; give another -o file or --force to replace it")
+    plot = None if no_plot else (plot if plot is not None else output.with_suffix(".png"))
     if plot is not None and plot.exists() and not force:
         raise ArmsearchError(f"{plot} exists; give another --plot file or --force to replace it")
     with MeasurementStore(measurements, create=False) as store:
