@@ -33,7 +33,7 @@ from armsearch.search.planning import ScenarioPolicy, solve_scenario
 from armsearch.solvers.base import Budget
 
 console = Console(width=200)
-POMDP_PLANNERS = ("policy", "lookahead", "rollout", "pomcp")
+POMDP_PLANNERS = ("policy", "lookahead", "rollout", "infogain", "pomcp")
 BASELINES = ("greedy", "raster", "coarse-to-fine")
 MAX_SOLVED_ENTRIES = 200_000  # states x actions of the tabular model we solve offline here
 
@@ -148,7 +148,8 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--sizes", default="0,10,20")
     parser.add_argument("--solver-time", type=float, default=20.0)
-    parser.add_argument("--planners", default="policy,lookahead,rollout,pomcp,greedy,index,raster,coarse-to-fine")
+    parser.add_argument("--planners",
+                        default="policy,lookahead,rollout,infogain,pomcp,greedy,index,raster,coarse-to-fine")
     parser.add_argument("--skip-index-check", action="store_true")
     args = parser.parse_args()
     names = tuple(args.planners.split(","))

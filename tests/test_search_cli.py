@@ -135,7 +135,7 @@ def test_demo_writes_belief_maps_and_animation(tmp_path: Path) -> None:
     assert no_arm.exit_code == 0 and "arm" not in last_json(no_arm.stdout)
 
 
-@pytest.mark.parametrize("planner", ["lookahead", "greedy", "index", "raster", "coarse-to-fine"])
+@pytest.mark.parametrize("planner", ["lookahead", "infogain", "greedy", "index", "raster", "coarse-to-fine"])
 def test_run_takes_every_baseline_planner(planner: str) -> None:
     result = runner.invoke(app, ["run", "--planner", planner, "--seed", "2", "--json"])
     assert result.exit_code == 0, result.output

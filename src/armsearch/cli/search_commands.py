@@ -209,8 +209,8 @@ def _report(search: SearchModel, episode: Episode) -> dict[str, Any]:
 def run(
     scenario: ScenarioArgument = None,
     planner: Annotated[str, typer.Option(help="policy (the offline point-based policy), lookahead, rollout, "
-                                              "pomcp, pouct (needs pomdp_py), greedy, index, raster or "
-                                              "coarse-to-fine.")] = "policy",
+                                              "infogain, pomcp, pouct (needs pomdp_py), greedy, index, raster "
+                                              "or coarse-to-fine.")] = "policy",
     backend: Annotated[str, typer.Option(help="model: observations sampled from the scenario's detection "
                                               "model; pybullet: a simulated Panda with a hand camera and "
                                               "the colour/shape detector, then the reach.")] = "model",

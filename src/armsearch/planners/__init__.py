@@ -2,7 +2,8 @@
 
 ``policy`` acts on an offline point-based solution; ``lookahead`` searches the belief tree online
 (its leaves valued by the offline solution when one is given); ``rollout`` improves on the greedy
-policy by simulating it after each candidate snapshot; ``pomcp`` runs Monte Carlo tree search
+policy by simulating it after each candidate snapshot; ``infogain`` looks two snapshots ahead on
+the information gained, knowing that a positive close-up ends the search; ``pomcp`` runs Monte Carlo tree search
 (POMCP) on the scenario's tabular POMDP and ``pouct`` pomdp_py's POUCT on it (needs pomdp_py); the
 baselines (``greedy``, ``index``, ``raster``, ``coarse-to-fine``) need only the search model.
 """
@@ -19,7 +20,7 @@ from armsearch.search.planning import ScenarioPolicy
 from armsearch.search.structured import SearchModel
 
 #: Every planner name, the offline policy first.
-PLANNER_NAMES: tuple[str, ...] = ("policy", "lookahead", "rollout", "pomcp", "pouct", *HEURISTICS)
+PLANNER_NAMES: tuple[str, ...] = ("policy", "lookahead", "rollout", "infogain", "pomcp", "pouct", *HEURISTICS)
 
 
 def needs_offline_policy(name: str) -> bool:
@@ -44,6 +45,10 @@ def make_planner(name: str, search: SearchModel, policy: ScenarioPolicy | None =
         from armsearch.planners.rollout import RolloutPlanner
 
         return RolloutPlanner(search, **options)
+    if name == "infogain":
+        from armsearch.planners.infogain import InformationLookaheadPlanner
+
+        return InformationLookaheadPlanner(search, **options)
     if name == "pomcp":
         from armsearch.planners.pomcp import PomcpPlanner
 

@@ -1,0 +1,112 @@
+"""Two-step information lookahead: a depth-2 expectimax on the belief MDP whose reward is the information
+gained (the rho-POMDP reward -H(b) of Araya-Lopez, Buffet, Thomas and Charpillet, "A POMDP extension
+with belief-dependent rewards", NIPS 2010), applied to the search of Silaghi and Zheng, "POMDPs for
+Robotic Arm Search and Reach to Known Objects". At belief b and camera pose p, for every candidate
+snapshot v:
+
+    score(v) = [ IG(v) + w * sum_o P(o | b, v) * next(b^{v,o}) ] / cost(p, v)
+    next(b') = max_v' IG(v' | b')                               # greedy's best gain one step later
+    next(b^{v,O1}) = r * H(b^{v,O1}) - (1 - r) * H(b)           # v's positive ends the search (stop rule):
+                                                                 # r = P(the declaration is right | O1)
+
+The stop rule is what greedy misses: a positive close-up ends the search, and with it all the
+remaining uncertainty, but only a right declaration should earn that; a wrong one (a false alarm)
+forfeits what was known. ``w`` discounts the second step (measured: w = 0.3 on the built-in scenario,
+1000 paired episodes, -0.34 [-0.63, -0.04] snapshots against greedy at success 0.957; at 10 x 10, 400
+episodes, -0.12 [-0.63, +0.38]). With ``w = 0`` it is greedy.
+
+Per decision: two sparse products for IG, the 2C posteriors of C candidates (dense, C x H), and IG of
+every viewpoint at each of them (two sparse products with C x H columns); ``candidates`` per zoom
+level (by IG) bound C on large lattices.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from armsearch.planners.base import Decision
+from armsearch.planners.heuristics import GreedyPlanner, _best, _normalized, snapshot_costs
+from armsearch.pomdp.errors import ModelError
+from armsearch.search.structured import SearchModel
+from armsearch.search.values import stop_rule_viewpoints
+
+#: Weight of the second step and candidates per zoom level (None: every viewpoint).
+DEFAULT_WEIGHT = 0.3
+DEFAULT_CANDIDATES = 32
+
+
+def entropies(beliefs: np.ndarray) -> np.ndarray:
+    """H(b) in bits for rows of normalized beliefs, shape (R,)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        terms = np.where(beliefs > 0, beliefs * np.log2(np.where(beliefs > 0, beliefs, 1.0)), 0.0)
+    return -terms.sum(axis=1)
+
+
+class InformationLookaheadPlanner:
+    """The two-step information lookahead of the module docstring; ends when no snapshot gains
+    ``min_gain_bits`` (as greedy does)."""
+
+    name = "infogain"
+
+    def __init__(self, search: SearchModel, *, weight: float = DEFAULT_WEIGHT,
+                 candidates: int | None = DEFAULT_CANDIDATES, min_gain_bits: float = 1e-6) -> None:
+        if not (np.isfinite(weight) and weight >= 0):
+            raise ModelError(f"infogain planner: weight must be a number >= 0, got {weight}")
+        if candidates is not None and candidates < 1:
+            raise ModelError(f"infogain planner: candidates must be >= 1 per zoom level (or None), got {candidates}")
+        self.search = search
+        self.weight = float(weight)
+        self.candidates = candidates
+        self.greedy = GreedyPlanner(search, min_gain_bits=min_gain_bits)
+        self._excess = search.seen_excess.tocsr()
+        self._ends = stop_rule_viewpoints(search)
+        self._covers = search.placements.membership.T.tocsr()  # (N, P): the placements covering a block
+        levels = search.viewpoints.level
+        self._zooms = [np.flatnonzero(levels == z) for z in np.unique(levels)]
+
+    def reset(self) -> None:
+        """The planner keeps no state between decisions."""
+
+    def _candidates(self, gain: np.ndarray) -> np.ndarray:
+        useful = gain >= self.greedy.min_gain_bits
+        if self.candidates is None:
+            return np.flatnonzero(useful)
+        chosen = []
+        for ids in self._zooms:
+            ids = ids[useful[ids]]
+            chosen.append(ids[np.argsort(-gain[ids], kind="stable")[: self.candidates]])
+        return np.sort(np.concatenate(chosen))
+
+    def scores(self, belief: np.ndarray, pose: int) -> np.ndarray:
+        """score(v) for every viewpoint (-inf where not a candidate), shape (V,)."""
+        search = self.search
+        b = _normalized(search, belief)
+        gain = self.greedy.information_gains(b[None, :])[0]
+        candidates = self._candidates(gain)
+        out = np.full(search.n_viewpoints, -np.inf)
+        if candidates.size == 0:
+            return out
+        seen = search.detection.false_alarm + self._excess[candidates].toarray()  # P(O1 | v, h), (C, H)
+        p_seen = seen @ b
+        after_seen = b * seen
+        after_seen /= np.maximum(after_seen.sum(axis=1, keepdims=True), 1e-300)
+        after_not = b * (1.0 - seen)
+        after_not /= np.maximum(after_not.sum(axis=1, keepdims=True), 1e-300)
+        next_seen = self.greedy.information_gains(after_seen).max(axis=1)
+        next_not = self.greedy.information_gains(after_not).max(axis=1)
+        ends = self._ends[candidates]
+        if ends.any():  # a positive ends the search: the rest is known if the declaration is right
+            blocks = search.viewpoints.centre[candidates[ends]]  # the block a positive there declares
+            n_p = search.placements.n_placements
+            right = np.asarray(self._covers[blocks].multiply(after_seen[ends][:, :n_p]).sum(axis=1)).ravel()
+            next_seen[ends] = right * entropies(after_seen[ends]) - (1.0 - right) * entropies(b[None, :])[0]
+        value = gain[candidates] + self.weight * (p_seen * next_seen + (1.0 - p_seen) * next_not)
+        costs = np.maximum(snapshot_costs(search, pose, candidates), self.greedy.min_cost)
+        out[candidates] = value / costs
+        return out
+
+    def plan(self, belief: np.ndarray, pose: int) -> Decision:
+        scores = self.scores(belief, pose)
+        if not np.isfinite(scores).any():
+            return Decision()
+        return Decision(viewpoint=_best(scores, self.search, pose))
