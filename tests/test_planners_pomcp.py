@@ -334,7 +334,7 @@ def test_the_planner_declares_under_the_declare_reward() -> None:
 
 
 def test_the_registry_lists_the_online_planners_after_the_offline_policy() -> None:
-    assert PLANNER_NAMES[:5] == ("policy", "lookahead", "rollout", "pomcp", "pouct")
+    assert PLANNER_NAMES[:6] == ("policy", "lookahead", "rollout", "infogain", "pomcp", "pouct")
 
 
 # ---------------------------------------------------------------------------- pomdp_py's POUCT
