@@ -344,13 +344,10 @@ def _reach(world: Any, target: tuple[float, float, float], sensor: RobotSensor, 
 
 
 def save_robot_gif(robot_episode: RobotEpisode, path: str | Path, seconds_per_frame: float = 0.8) -> Path:
-    """An animated GIF: the camera image beside the belief map (block-coverage probability, the view square:
-    green O1, white O2; dashed cyan: the true placement), one frame per step after the prior's frame; the
-    last frame names the declaration and the reach. One figure is redrawn frame by frame (fast)."""
-    import imageio.v2 as imageio
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-    from matplotlib.patches import Rectangle
+    """An animated GIF: the camera image beside the belief map
+    (:func:`armsearch.evaluation.figures.save_search_gif`), one frame per step after the prior's; the last
+    frame names the declaration and the reach."""
+    from armsearch.evaluation.figures import save_search_gif
 
     search, episode = robot_episode.search, robot_episode.episode
     records = robot_episode.records
@@ -358,65 +355,17 @@ def save_robot_gif(robot_episode: RobotEpisode, path: str | Path, seconds_per_fr
         raise RobotError(f"{path}: no snapshot was taken, so there is no camera image to animate")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    lat = search.lattice
-    fig = Figure(figsize=(8.0, 3.6), dpi=90)
-    canvas = FigureCanvasAgg(fig)
-    ax_cam, ax_map = fig.subplots(1, 2)
-    first = np.asarray(records[0].image.rgb)
-    camera = ax_cam.imshow(np.zeros_like(first), interpolation="nearest")
-    ax_cam.set_axis_off()
-    cam_title = ax_cam.set_title("camera", fontsize=8)
-    grid = block_marginals(search, episode.prior).reshape(lat.shape)
-    belief_map = ax_map.imshow(grid, cmap="magma", vmin=0.0, vmax=max(1e-9, float(grid.max())),
-                               interpolation="nearest")
-    if episode.truth != search.absent_index:
-        for block in search.placements.blocks_of(episode.truth):
-            r, c = lat.row_col(int(block))
-            ax_map.add_patch(Rectangle((c - 0.5, r - 0.5), 1, 1, fill=False, lw=1.2, ls="--", edgecolor="cyan"))
-    view = ax_map.add_patch(Rectangle((0, 0), 1, 1, fill=False, lw=2.5, edgecolor="white", visible=False))
-    (marker,) = ax_map.plot([], [], marker="+", ms=10, mew=2, ls="none")
-    ax_map.set_xticks(range(lat.cols))
-    ax_map.set_yticks(range(lat.rows))
-    ax_map.tick_params(labelsize=6)
-    map_title = ax_map.set_title("two-line\nplaceholder", fontsize=8)  # the layout makes room for the titles
-    banner = fig.suptitle("placeholder", fontsize=9)
-    fig.tight_layout(rect=(0, 0.02, 1, 0.95))
-    frames = []
-
-    def grab() -> None:
-        canvas.draw()
-        frames.append(np.asarray(canvas.buffer_rgba())[..., :3].copy())
-
-    map_title.set_text(f"prior  P(absent)={episode.prior[search.absent_index]:.2f}")
-    banner.set_text(f"{search.name}: search in the simulated world")
-    grab()
-    for k, (step, record) in enumerate(zip(episode.steps, records, strict=True)):
-        colour = "lime" if step.observation == "O1" else "white"
-        camera.set_data(np.asarray(record.image.rgb))
-        cam_title.set_text(f"camera {step.name}: confidence {record.detection.confidence:.2f} -> {step.observation}")
-        grid = block_marginals(search, step.belief).reshape(lat.shape)
-        belief_map.set_data(grid)
-        belief_map.set_clim(0.0, max(1e-9, float(grid.max())))
-        rows = view_square(search, step.viewpoint) // lat.cols
-        cols = view_square(search, step.viewpoint) % lat.cols
-        view.set_bounds(cols.min() - 0.5, rows.min() - 0.5, cols.max() - cols.min() + 1, rows.max() - rows.min() + 1)
-        view.set_edgecolor(colour)
-        view.set_visible(True)
-        marker.set_data([step.block[1]], [step.block[0]])
-        marker.set_color(colour)
-        map_title.set_text(f"{step.index}: zoom {step.zoom} at r{step.block[0]}c{step.block[1]} -> {step.observation}"
-                           f"\nmax b={step.max_belief:.2f}  H={step.entropy_bits:.1f} bits")
-        if k == len(records) - 1:
-            reach = ("no reach" if robot_episode.reach is None
-                     else "reach: contact" if robot_episode.reached else "reach: no contact")
-            banner.set_text(f"declared {episode.declaration.as_json()} "
-                            f"({'correct' if episode.correct else 'wrong'}) after {episode.snapshots} snapshots; "
-                            f"{reach}")
-        else:
-            banner.set_text(f"{search.name}: snapshot {step.index}")
-        grab()
-    imageio.mimsave(path, frames, duration=seconds_per_frame, loop=0)
-    return path
+    reach = ("no reach" if robot_episode.reach is None
+             else "reach: contact" if robot_episode.reached else "reach: no contact")
+    banners = [f"{search.name}: search in the simulated world",
+               *(f"{search.name}: snapshot {step.index}" for step in episode.steps[:-1]),
+               f"declared {episode.declaration.as_json()} ({'correct' if episode.correct else 'wrong'}) after "
+               f"{episode.snapshots} snapshots; {reach}"]
+    titles = [f"camera {step.name}: confidence {record.detection.confidence:.2f} -> {step.observation}"
+              for step, record in zip(episode.steps, records, strict=True)]
+    return save_search_gif(search, episode, path, seconds_per_frame,
+                           camera_images=[np.asarray(record.image.rgb) for record in records],
+                           camera_titles=titles, banners=banners)
 
 
 def build_world_and_detector(search: SearchModel, *, pixels: int = 96, seed: int = 0) -> tuple[Any, Detector]:
