@@ -11,6 +11,7 @@ Part 2 (1x1 views only, no false alarms): the index rule is optimal there; the P
 should match its expected snapshots within the paired interval.
 
     python benchmarks/planners.py [--episodes 200] [--workers 2] [--sizes 0,10,20] [--solver-time 20]
+        [--planners rollout,infogain,greedy,...] [--rollout-min-weight 1e-3] [--skip-index-check]
 
 Size 0 is the built-in scenario. Nothing here asserts: the verdict lines say what was found.
 """
@@ -27,7 +28,7 @@ from rich.table import Table
 from armsearch.evaluation.metrics import PlannerMetrics
 from armsearch.evaluation.montecarlo import EvaluationResult, PlannerSpec, evaluate_planners
 from armsearch.evaluation.specs import planner_spec
-from armsearch.planners.rollout import RolloutPlanner
+from armsearch.planners.rollout import DEFAULT_MIN_WEIGHT, RolloutPlanner
 from armsearch.search import SearchModel, default_scenario, scenario_from_dict
 from armsearch.search.planning import ScenarioPolicy, solve_scenario
 from armsearch.solvers.base import Budget
@@ -46,12 +47,14 @@ class Case:
 
 
 def scenario(size: int, *, one_by_one: bool = False) -> SearchModel:
-    """The built-in box on an n x n lattice (0: the built-in 6 x 8); ``one_by_one``: 1x1 views only, no
+    """The built-in box on an n x n lattice (0: the built-in 6 x 8), with a budget of one snapshot per
+    block (at least the built-in 40) so that no planner is cut short; ``one_by_one``: 1x1 views only, no
     false alarms, every block a viewpoint."""
     data = default_scenario().model_dump(exclude_none=True)
     if size:
         data["lattice"] = {**data["lattice"], "rows": size, "cols": size}
         data["name"] = f"seed-box-{size}x{size}"
+        data["stop"] = {**data["stop"], "max_snapshots": max(data["stop"]["max_snapshots"], size * size)}
     if one_by_one:
         data["name"] = data["name"] + "-1x1"
         data["zoom"] = [z for z in data["zoom"] if z["view_blocks"] == 1]
@@ -73,13 +76,13 @@ def solve(search: SearchModel, seconds: float) -> ScenarioPolicy | None:
     return policy
 
 
-def specs_for(case: Case, policy: ScenarioPolicy | None) -> list:
+def specs_for(case: Case, policy: ScenarioPolicy | None, rollout_min_weight: float = DEFAULT_MIN_WEIGHT) -> list:
     specs = []
     for name in case.planners:
         if name == "policy" and policy is None:
             continue
         if name == "rollout":
-            specs.append(PlannerSpec("rollout", RolloutPlanner, {}))
+            specs.append(PlannerSpec("rollout", RolloutPlanner, {"min_weight": rollout_min_weight}))
         else:
             specs.append(planner_spec(name, policy if name in ("policy", "lookahead") else None))
     return specs
@@ -151,21 +154,23 @@ def main() -> None:
     parser.add_argument("--planners",
                         default="policy,lookahead,rollout,infogain,pomcp,greedy,index,raster,coarse-to-fine")
     parser.add_argument("--skip-index-check", action="store_true")
+    parser.add_argument("--rollout-min-weight", type=float, default=DEFAULT_MIN_WEIGHT,
+                        help="smallest branch probability the rollout's tree expands (larger: faster, coarser)")
     args = parser.parse_args()
     names = tuple(args.planners.split(","))
     for size in (int(s) for s in args.sizes.split(",")):
         case = Case(str(size), scenario(size), names)
         policy = solve(case.search, args.solver_time) if "policy" in names or "lookahead" in names else None
         started = time.perf_counter()
-        result = evaluate_planners(case.search, specs_for(case, policy), args.episodes, args.seed,
-                                   workers=args.workers)
+        result = evaluate_planners(case.search, specs_for(case, policy, args.rollout_min_weight), args.episodes,
+                                   args.seed, workers=args.workers)
         console.print(f"[dim]{case.search.name}: evaluated in {time.perf_counter() - started:.0f} s[/]")
         verdict_noisy(case, result, report(case, result, (*BASELINES, "index")))
     if not args.skip_index_check:
         case = Case("1x1", scenario(0, one_by_one=True), ("index", "policy", "lookahead", "rollout"))
         policy = solve(case.search, args.solver_time)
-        result = evaluate_planners(case.search, specs_for(case, policy), args.episodes, args.seed,
-                                   workers=args.workers)
+        result = evaluate_planners(case.search, specs_for(case, policy, args.rollout_min_weight), args.episodes,
+                                   args.seed, workers=args.workers)
         report(case, result, ("index",))
         verdict_index(case, result)
 

@@ -2,7 +2,8 @@
 
 ``policy`` acts on an offline point-based solution; ``lookahead`` searches the belief tree online
 (its leaves valued by the offline solution when one is given); ``rollout`` improves on the greedy
-policy by simulating it after each candidate snapshot; ``infogain`` looks two snapshots ahead on
+policy by expanding its observation tree after each candidate snapshot (the expected snapshots to the
+stop rule plus a price per wrong declaration); ``infogain`` looks two snapshots ahead on
 the information gained, knowing that a positive close-up ends the search; ``pomcp`` runs Monte Carlo tree search
 (POMCP) on the scenario's tabular POMDP and ``pouct`` pomdp_py's POUCT on it (needs pomdp_py); the
 baselines (``greedy``, ``index``, ``raster``, ``coarse-to-fine``) need only the search model.

@@ -818,7 +818,8 @@ class LookaheadPlanner:
         self.stop_rule = bool(stop_rule) and rule == "zoom1-positive"
         #: viewpoints whose positive ends the search (the lowest zoom level under the zoom1-positive rule)
         self._stops = levels == levels.min() if self.stop_rule else np.zeros(search.n_viewpoints, dtype=bool)
-        self.floor = RolloutPlanner(search, rollouts=floor_rollouts, seed=seed) if floor_rollouts else None
+        self.floor = (RolloutPlanner(search, estimator="sampled", rollouts=floor_rollouts, seed=seed)
+                      if floor_rollouts else None)
         self.last: SearchStats | None = None
 
     def reseed(self, rng: np.random.Generator) -> None:

@@ -1,4 +1,4 @@
-"""Rollout on the belief MDP: one-step lookahead whose continuations are simulated with a base policy.
+"""Rollout on the belief MDP: one-step lookahead whose continuations follow a base policy.
 
 The rollout algorithm of Bertsekas, Tsitsiklis and Wu, "Rollout algorithms for combinatorial
 optimization" (J. Heuristics 3, 1997) and Bertsekas and Castanon, "Rollout algorithms for stochastic
@@ -7,33 +7,49 @@ scheduling problems" (J. Heuristics 5, 1999), applied to the search POMDP of Sil
 
     rollout(b, p):
         C = the base policy's choice + the ``candidates`` best viewpoints of every zoom by the base score
-        draw M scenarios (h_m ~ b, uniforms u_m,0 .. u_m,T)           # common to every candidate
-        for v in C, m = 1..M:                                          # all K x M rows at once
-            snapshot v, then follow the base policy, observing O1 at step t iff u_m,t < P(O1 | view, h_m),
-            until the scenario's stop rule ends the search (or T snapshots)
-            cost(v, m) = sum of the snapshot and motion costs paid
-        return the base policy's choice, unless a candidate beats it by ``margin`` paired standard errors
+        for v in C:
+            Q(v) = cost(p, v) + sum_o P(o | b, v) * [ lambda * P(wrong | b^{v,o})  if o ends the search
+                                                      J_base(b^{v,o}, v)           otherwise ]
+        return argmin_v Q(v)                          (ties: the base policy's choice)
 
-The objective is the one the evaluation measures: the expected snapshot and motion cost until the
-stop rule (``zoom1-positive`` or ``confidence``) ends the search, plus ``wrong_penalty`` per wrong
-declaration (default 0). The margin guards against the winner's curse: the argmin over a dozen noisy
-estimates is biased towards the luckiest, and measured on 100 paired 10 x 10 episodes, the plain
-argmin took 2.2 more snapshots than greedy where a margin of 2 ties it (+0.07 [-0.49, +0.63]; -0.01
-[-0.45, +0.43] once the truths came from systematic sampling). More scenarios with a smaller margin did
-not help there: 128 with a margin of 1 measured +0.55 [-0.26, +1.36].
-With exact Q values the rollout policy is never worse than its base (the cost improvement
-property); the M scenarios are common random numbers across the candidates, so their differences
-are estimated with far less noise than their values. The base policy is
-:class:`~armsearch.planners.heuristics.GreedyPlanner` (expected information gain per unit cost),
-evaluated for all rows at once with two sparse products per step.
+    J_base(b, p) = expected snapshot and motion cost, plus ``wrong_penalty`` (lambda) per wrong
+                   declaration, of following the base policy from b until the scenario's stop rule
+                   (``zoom1-positive`` or ``confidence``), the base policy's own end, or the budget.
+
+The objective is the one the evaluation measures: snapshots (and motion) to the stop, with a price on
+wrong declarations, the Lagrange multiplier of the success constraint. Two estimators of J_base:
+
+* ``estimator="tree"`` (default): the base policy's observation tree is expanded breadth first, all
+  nodes of a depth at once (two sparse products per depth for the greedy scores). The observations
+  are binary and the base policy deterministic, so J_base is a finite sum over the tree's nodes;
+  branches whose probability (relative to b) falls below ``min_weight``, or beyond the ``max_nodes``
+  likeliest of a depth, are closed with ``leaf_per_bit`` snapshots per bit of their entropy. The
+  estimate has no sampling noise, so the cost improvement property holds up to that pruned mass:
+  the rollout is never worse than its base policy by more than the pruning error.
+* ``estimator="sampled"``: M scenarios (h_m ~ b by systematic sampling, one uniform per step) common
+  to every candidate, simulated for all rows at once; a candidate replaces the base policy's choice
+  only when better by ``margin`` paired standard errors, a guard against the winner's curse of an
+  argmin over noisy estimates (measured on 100 paired 10 x 10 episodes, the plain argmin took 2.2
+  more snapshots than greedy).
+
+The base policy is :class:`~armsearch.planners.heuristics.GreedyPlanner` (expected information gain per
+unit cost).
+
+Measured (seed 0, paired episodes, tree estimator, price 30): on the built-in scenario, 1000 episodes,
+7.28 +- 0.22 snapshots against greedy's 7.78, -0.50 [-0.77, -0.23], at a success of 0.968 against
+0.962, 44 ms per decision; at 10 x 10, 1000 episodes, +0.16 [-0.11, +0.43] snapshots at a success of
+0.977 against 0.959 (with a price of 20: +0.02 [-0.25, +0.28], success 0.974).
 """
 
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 
 from armsearch.planners.base import Decision
-from armsearch.planners.heuristics import GreedyPlanner
+from armsearch.planners.heuristics import TIE_TOLERANCE, GreedyPlanner
+from armsearch.planners.infogain import entropies
 from armsearch.pomdp.errors import ModelError
 from armsearch.search.structured import HOME, SearchModel
 from armsearch.search.values import final_rewards
@@ -45,6 +61,18 @@ DEFAULT_ROLLOUTS = 48
 DEFAULT_HORIZON = 40
 #: Standard errors by which a candidate must beat the base policy's choice (paired) to be taken.
 DEFAULT_MARGIN = 2.0
+#: The tree estimator: smallest branch probability expanded, most nodes per depth, and snapshots per
+#: bit charged to a pruned branch.
+DEFAULT_MIN_WEIGHT = 1e-3
+DEFAULT_MAX_NODES = 4096
+DEFAULT_LEAF_PER_BIT = 1.5
+Estimator = Literal["tree", "sampled"]
+
+
+def scenario_wrong_penalty(search: SearchModel) -> float:
+    """The scenario's price of a wrong declaration in snapshot costs: (correct - wrong) / snapshot cost."""
+    spread = max(search.declare_correct - search.declare_wrong, 0.0)
+    return spread / search.snapshot_cost if search.snapshot_cost > 0 else spread
 
 
 def stratified_truths(belief: np.ndarray, m: int, rng: np.random.Generator) -> np.ndarray:
@@ -62,18 +90,37 @@ class RolloutPlanner:
     """The rollout algorithm over the greedy base policy (see the module docstring).
 
     ``candidates``: viewpoints per zoom level (by the greedy score) tried besides greedy's own choice;
-    ``rollouts``: scenarios per candidate; ``horizon``: simulated snapshots per scenario (default: the
-    scenario's ``max_snapshots``); ``margin``: paired standard errors a candidate must win by (None:
-    plain argmin); ``wrong_penalty``: cost of a wrong declaration, in snapshot-cost units.
-    Deterministic given ``seed``; ``reseed`` sets the generator (the evaluation's common random
-    numbers).
+    ``estimator``: ``"tree"`` (the base policy's observation tree, pruned at ``min_weight`` and
+    ``max_nodes`` per depth, pruned branches charged ``leaf_per_bit`` snapshots per bit) or
+    ``"sampled"`` (``rollouts`` scenarios per candidate, ``margin`` paired standard errors to leave
+    the base policy's choice, None: plain argmin); ``horizon``: snapshots looked ahead (default: the
+    scenario's ``max_snapshots``; the tree also stops at the budget left in the episode);
+    ``wrong_penalty``: cost of a wrong declaration, in snapshot-cost units (default: what the scenario's
+    rewards say a wrong declaration loses against a right one, ``reward.correct - reward.wrong``, over
+    the snapshot cost; 0 for the sampled estimator, as measured before). Deterministic given
+    ``seed``; ``reseed`` sets the generator (the evaluation's common random numbers).
     """
 
     name = "rollout"
 
-    def __init__(self, search: SearchModel, *, candidates: int = DEFAULT_CANDIDATES, rollouts: int = DEFAULT_ROLLOUTS,
+    def __init__(self, search: SearchModel, *, candidates: int = DEFAULT_CANDIDATES,
+                 estimator: Estimator = "tree", rollouts: int = DEFAULT_ROLLOUTS,
                  horizon: int | None = None, margin: float | None = DEFAULT_MARGIN,
-                 wrong_penalty: float = 0.0, seed: int = 0) -> None:
+                 wrong_penalty: float | None = None, min_weight: float = DEFAULT_MIN_WEIGHT,
+                 max_nodes: int = DEFAULT_MAX_NODES, leaf_per_bit: float = DEFAULT_LEAF_PER_BIT,
+                 seed: int = 0) -> None:
+        if estimator not in ("tree", "sampled"):
+            raise ModelError(f"rollout planner: estimator must be 'tree' or 'sampled', got {estimator!r}")
+        if not 0 < min_weight < 1:
+            raise ModelError(f"rollout planner: min_weight must lie in (0, 1), got {min_weight}")
+        if max_nodes < 1:
+            raise ModelError(f"rollout planner: max_nodes must be >= 1, got {max_nodes}")
+        if not (np.isfinite(leaf_per_bit) and leaf_per_bit >= 0):
+            raise ModelError(f"rollout planner: leaf_per_bit must be a number >= 0, got {leaf_per_bit}")
+        self.estimator: Estimator = estimator
+        self.min_weight = float(min_weight)
+        self.max_nodes = int(max_nodes)
+        self.leaf_per_bit = float(leaf_per_bit)
         if candidates < 0:
             raise ModelError(f"rollout planner: candidates must be >= 0 per zoom level, got {candidates}")
         if rollouts < 1:
@@ -88,7 +135,9 @@ class RolloutPlanner:
         self.rollouts = int(rollouts)
         self.horizon = int(horizon)
         self.margin = None if margin is None else float(margin)
-        if wrong_penalty < 0:
+        if wrong_penalty is None:
+            wrong_penalty = (scenario_wrong_penalty(search) if estimator == "tree" else 0.0)
+        if not (np.isfinite(wrong_penalty) and wrong_penalty >= 0):
             raise ModelError(f"rollout planner: wrong_penalty must be >= 0, got {wrong_penalty}")
         self.wrong_penalty = float(wrong_penalty)
         self.base = GreedyPlanner(search)
@@ -101,7 +150,12 @@ class RolloutPlanner:
         self._stops = levels == levels.min()
         self._membership = search.placements.membership.tocsr()  # (P, N)
         self._membership_t = self._membership.T.tocsr()  # (N, P)
+        n_p = search.placements.n_placements
+        covers = np.zeros((search.n_viewpoints, search.n_hypotheses), dtype=bool)  # the view's block is covered
+        covers[:, :n_p] = (self._membership_t[search.viewpoints.centre].toarray() > 0)
+        self._declares_wrong = ~covers  # (V, H): a positive that ends the search at v declares a wrong block
         self.last_costs: dict[int, float] = {}
+        self._snapshots_taken = 0
 
     def reseed(self, rng: np.random.Generator) -> None:
         """Use ``rng`` for the scenarios from now on (kept by :meth:`reset`)."""
@@ -110,6 +164,7 @@ class RolloutPlanner:
     def reset(self) -> None:
         """Nothing carries over between episodes but the generator."""
         self.last_costs = {}
+        self._snapshots_taken = 0
 
     # ------------------------------------------------------------------ the base policy, batched
     def _costs(self, poses: np.ndarray) -> np.ndarray:
@@ -150,9 +205,18 @@ class RolloutPlanner:
         if self.base.plan(b, pose).is_final:
             return Decision()  # nothing worth looking at, for the base policy either
         candidates = self._candidates(b, pose)
+        self._snapshots_taken += 1
         if candidates.size == 1:
             self.last_costs = {int(candidates[0]): float("nan")}
             return Decision(viewpoint=int(candidates[0]))
+        if self.estimator == "tree":
+            costs = self.tree_values(b, pose, candidates, steps_left=self.horizon - self._snapshots_taken)
+            self.last_costs = dict(zip(candidates.tolist(), costs.tolist(), strict=True))
+            # leave the base policy's choice (first) only for a strictly cheaper candidate
+            best = int(np.argmin(costs))
+            if costs[best] >= costs[0] - TIE_TOLERANCE * max(abs(costs[0]), 1.0):
+                best = 0
+            return Decision(viewpoint=int(candidates[best]))
         rows, _, wrong = self.simulate_rows(b, pose, candidates)
         per_scenario = (rows + self.wrong_penalty * wrong).reshape(candidates.size, self.rollouts)
         costs = per_scenario.mean(axis=1)
@@ -169,6 +233,114 @@ class RolloutPlanner:
         choice = 1 + int(np.argmin(np.where(better, costs[1:], np.inf)))
         return Decision(viewpoint=int(candidates[choice]))
 
+    # ------------------------------------------------------------------ the tree estimator
+    def tree_values(self, belief: np.ndarray, pose: int, first: np.ndarray, steps_left: int | None = None
+                    ) -> np.ndarray:
+        """Q(v) of the module docstring for each ``first[c]``: the snapshot at ``first[c]``, then the
+        base policy, by expanding its observation tree; ``steps_left`` snapshots after the first
+        (default: ``horizon - 1``)."""
+        search = self.search
+        steps = self.horizon - 1 if steps_left is None else steps_left
+        first = np.asarray(first, dtype=np.int64)
+        n = first.size
+        poses = np.full(n, pose, dtype=np.int64)
+        q = self._costs(poses)[np.arange(n), first]
+        seen = search.detection.false_alarm + self._excess[first].toarray()  # (C, H)
+        joint_seen = belief * seen
+        p_seen = joint_seen.sum(axis=1)
+        ends = self._stops[first] if self.rule == "zoom1-positive" else np.zeros(n, dtype=bool)
+        q += self.wrong_penalty * np.where(ends, (joint_seen * self._declares_wrong[first]).sum(axis=1), 0.0)
+        beliefs = np.concatenate([joint_seen[~ends], belief - joint_seen])
+        weights = np.concatenate([p_seen[~ends], 1.0 - p_seen])
+        roots = np.concatenate([np.flatnonzero(~ends), np.arange(n)])
+        keep = weights > 0
+        beliefs = beliefs[keep] / weights[keep, None]
+        q += self.base_costs(beliefs, weights[keep], np.concatenate([first[~ends], first])[keep], roots[keep], n,
+                             steps)
+        return q
+
+    def base_costs(self, beliefs: np.ndarray, weights: np.ndarray, poses: np.ndarray, roots: np.ndarray,
+                   n_roots: int, steps_left: int) -> np.ndarray:
+        """sum over rows r of ``weights[r]`` * J_base(``beliefs[r]``, ``poses[r]``), per ``roots[r]``, shape
+        (n_roots,): the base policy's tree, all nodes of a depth at once."""
+        search = self.search
+        total = np.zeros(n_roots)
+        for depth in range(steps_left + 1):
+            if beliefs.shape[0] == 0:
+                break
+            if depth == steps_left:  # the budget ends every search left
+                ended = np.ones(beliefs.shape[0], dtype=bool)
+                scores = np.empty((0, search.n_viewpoints))
+            else:
+                scores = self._base_scores(beliefs, poses)
+                # the stop rule, or the base policy's own end (no snapshot gains anything)
+                ended = self._rule_ends(beliefs) | ~np.isfinite(scores.max(axis=1))
+            if ended.any():
+                declared = weights[ended] * self.wrong_penalty * self._declared_wrong(beliefs[ended])
+                np.add.at(total, roots[ended], declared)
+                live = ~ended
+                beliefs, weights, poses, roots = beliefs[live], weights[live], poses[live], roots[live]
+                scores = scores[live] if scores.shape[0] else scores
+                if beliefs.shape[0] == 0:
+                    break
+            views = self._argbest(scores, poses)
+            np.add.at(total, roots, weights * self._costs(poses)[np.arange(views.size), views])
+            seen = search.detection.false_alarm + self._excess[views].toarray()
+            joint_seen = beliefs * seen
+            p_seen = joint_seen.sum(axis=1)
+            ends = self._stops[views] if self.rule == "zoom1-positive" else np.zeros(views.size, dtype=bool)
+            if ends.any():
+                wrong = (joint_seen[ends] * self._declares_wrong[views[ends]]).sum(axis=1)
+                np.add.at(total, roots[ends], weights[ends] * self.wrong_penalty * wrong)
+            go = ~ends
+            child_beliefs = np.concatenate([joint_seen[go], beliefs - joint_seen])
+            child_p = np.concatenate([p_seen[go], 1.0 - p_seen])
+            child_weights = np.concatenate([weights[go], weights]) * child_p
+            child_roots = np.concatenate([roots[go], roots])
+            child_poses = np.concatenate([views[go], views])
+            expand = child_weights >= self.min_weight
+            if np.count_nonzero(expand) > self.max_nodes:
+                expand[:] = False
+                expand[np.argsort(-child_weights, kind="stable")[: self.max_nodes]] = True
+            expand &= child_p > 0
+            child_beliefs /= np.maximum(child_p, 1e-300)[:, None]
+            pruned = ~expand & (child_weights > 0)
+            if pruned.any():  # close a pruned branch at leaf_per_bit snapshots per bit of its entropy
+                leaf = self.leaf_per_bit * search.snapshot_cost * entropies(child_beliefs[pruned])
+                np.add.at(total, child_roots[pruned], child_weights[pruned] * leaf)
+            beliefs, weights = child_beliefs[expand], child_weights[expand]
+            poses, roots = child_poses[expand], child_roots[expand]
+        return total
+
+    def _argbest(self, scores: np.ndarray, poses: np.ndarray) -> np.ndarray:
+        """Each row's best viewpoint, near ties going to the shortest travel (as the greedy planner does)."""
+        best = np.argmax(scores, axis=1)
+        top = scores[np.arange(best.size), best][:, None]
+        tied = scores >= top - TIE_TOLERANCE * np.maximum(np.abs(top), 1e-300)
+        rows = np.flatnonzero(tied.sum(axis=1) > 1)
+        if rows.size:
+            search = self.search
+            d = search.viewpoints.positions_m[None, :, :] - search.pose_positions_m[poses[rows] + 1][:, None, :]
+            travel = np.einsum("rvk,rvk->rv", d, d)
+            best[rows] = np.argmin(np.where(tied[rows], travel, np.inf), axis=1)
+        return best
+
+    def _rule_ends(self, beliefs: np.ndarray) -> np.ndarray:
+        """The belief-only part of the stop rule (confidence; absent under zoom1-positive)."""
+        absent = beliefs[:, self.search.absent_index]
+        if self.rule == "zoom1-positive":
+            return absent >= self.confidence
+        n_p = self.search.placements.n_placements
+        marginals = np.asarray(self._membership_t @ beliefs[:, :n_p].T).T
+        return np.maximum(marginals.max(axis=1), absent) >= self.confidence
+
+    def _declared_wrong(self, beliefs: np.ndarray) -> np.ndarray:
+        """P(wrong) of the declaration made at each belief: the likeliest block, or absent when likelier."""
+        n_p = self.search.placements.n_placements
+        marginals = np.asarray(self._membership_t @ beliefs[:, :n_p].T).T
+        return 1.0 - np.maximum(marginals.max(axis=1), beliefs[:, self.search.absent_index])
+
+    # ------------------------------------------------------------------ the sampled estimator
     def simulate(self, belief: np.ndarray, pose: int, first: np.ndarray) -> np.ndarray:
         """Mean cost until the stop rule of snapshot ``first[c]`` followed by the base policy, per candidate,
         over the same ``rollouts`` scenarios (truths from ``belief``, one uniform per simulated step)."""
