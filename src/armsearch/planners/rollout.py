@@ -239,25 +239,16 @@ class RolloutPlanner:
         """Q(v) of the module docstring for each ``first[c]``: the snapshot at ``first[c]``, then the
         base policy, by expanding its observation tree; ``steps_left`` snapshots after the first
         (default: ``horizon - 1``)."""
-        search = self.search
         steps = self.horizon - 1 if steps_left is None else steps_left
         first = np.asarray(first, dtype=np.int64)
         n = first.size
-        poses = np.full(n, pose, dtype=np.int64)
-        q = self._costs(poses)[np.arange(n), first]
-        seen = search.detection.false_alarm + self._excess[first].toarray()  # (C, H)
-        joint_seen = belief * seen
-        p_seen = joint_seen.sum(axis=1)
-        ends = self._stops[first] if self.rule == "zoom1-positive" else np.zeros(n, dtype=bool)
-        q += self.wrong_penalty * np.where(ends, (joint_seen * self._declares_wrong[first]).sum(axis=1), 0.0)
-        beliefs = np.concatenate([joint_seen[~ends], belief - joint_seen])
-        weights = np.concatenate([p_seen[~ends], 1.0 - p_seen])
-        roots = np.concatenate([np.flatnonzero(~ends), np.arange(n)])
+        q = np.zeros(n)
+        children = self._expand(np.broadcast_to(belief, (n, belief.size)), np.ones(n), np.full(n, pose),
+                                np.arange(n), first, q)
+        beliefs, weights, poses, roots, p = children
         keep = weights > 0
-        beliefs = beliefs[keep] / weights[keep, None]
-        q += self.base_costs(beliefs, weights[keep], np.concatenate([first[~ends], first])[keep], roots[keep], n,
-                             steps)
-        return q
+        beliefs = beliefs[keep] / p[keep, None]
+        return q + self.base_costs(beliefs, weights[keep], poses[keep], roots[keep], n, steps)
 
     def base_costs(self, beliefs: np.ndarray, weights: np.ndarray, poses: np.ndarray, roots: np.ndarray,
                    n_roots: int, steps_left: int) -> np.ndarray:
@@ -269,35 +260,20 @@ class RolloutPlanner:
             if beliefs.shape[0] == 0:
                 break
             if depth == steps_left:  # the budget ends every search left
-                ended = np.ones(beliefs.shape[0], dtype=bool)
-                scores = np.empty((0, search.n_viewpoints))
-            else:
-                scores = self._base_scores(beliefs, poses)
-                # the stop rule, or the base policy's own end (no snapshot gains anything)
-                ended = self._rule_ends(beliefs) | ~np.isfinite(scores.max(axis=1))
+                np.add.at(total, roots, weights * self.wrong_penalty * self._declared_wrong(beliefs))
+                break
+            scores = self._base_scores(beliefs, poses)
+            # the stop rule, or the base policy's own end (no snapshot gains anything)
+            ended = self._rule_ends(beliefs) | ~np.isfinite(scores.max(axis=1))
             if ended.any():
                 declared = weights[ended] * self.wrong_penalty * self._declared_wrong(beliefs[ended])
                 np.add.at(total, roots[ended], declared)
                 live = ~ended
-                beliefs, weights, poses, roots = beliefs[live], weights[live], poses[live], roots[live]
-                scores = scores[live] if scores.shape[0] else scores
-                if beliefs.shape[0] == 0:
-                    break
+                beliefs, weights, poses, roots, scores = (beliefs[live], weights[live], poses[live], roots[live],
+                                                          scores[live])
             views = self._argbest(scores, poses)
-            np.add.at(total, roots, weights * self._costs(poses)[np.arange(views.size), views])
-            seen = search.detection.false_alarm + self._excess[views].toarray()
-            joint_seen = beliefs * seen
-            p_seen = joint_seen.sum(axis=1)
-            ends = self._stops[views] if self.rule == "zoom1-positive" else np.zeros(views.size, dtype=bool)
-            if ends.any():
-                wrong = (joint_seen[ends] * self._declares_wrong[views[ends]]).sum(axis=1)
-                np.add.at(total, roots[ends], weights[ends] * self.wrong_penalty * wrong)
-            go = ~ends
-            child_beliefs = np.concatenate([joint_seen[go], beliefs - joint_seen])
-            child_p = np.concatenate([p_seen[go], 1.0 - p_seen])
-            child_weights = np.concatenate([weights[go], weights]) * child_p
-            child_roots = np.concatenate([roots[go], roots])
-            child_poses = np.concatenate([views[go], views])
+            child_beliefs, child_weights, child_poses, child_roots, child_p = self._expand(
+                beliefs, weights, poses, roots, views, total)
             expand = child_weights >= self.min_weight
             if np.count_nonzero(expand) > self.max_nodes:
                 expand[:] = False
@@ -312,6 +288,25 @@ class RolloutPlanner:
             poses, roots = child_poses[expand], child_roots[expand]
         return total
 
+    def _expand(self, beliefs: np.ndarray, weights: np.ndarray, poses: np.ndarray, roots: np.ndarray,
+                views: np.ndarray, total: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Take snapshot ``views[r]`` at each row: charge its cost, and the price of a wrong declaration
+        when a positive ends the search, to ``total[roots[r]]``; return the children that go on as
+        (joint beliefs, not normalized; weights; poses; roots; P(o | row))."""
+        search = self.search
+        np.add.at(total, roots, weights * self._costs(poses)[np.arange(views.size), views])
+        joint_seen = beliefs * (search.detection.false_alarm + self._excess[views].toarray())
+        p_seen = joint_seen.sum(axis=1)
+        ends = self._stops[views] if self.rule == "zoom1-positive" else np.zeros(views.size, dtype=bool)
+        if ends.any():
+            wrong = (joint_seen[ends] * self._declares_wrong[views[ends]]).sum(axis=1)
+            np.add.at(total, roots[ends], weights[ends] * self.wrong_penalty * wrong)
+        go = ~ends
+        child_p = np.concatenate([p_seen[go], 1.0 - p_seen])
+        child_weights = np.concatenate([weights[go], weights]) * child_p
+        return (np.concatenate([joint_seen[go], beliefs - joint_seen]), child_weights,
+                np.concatenate([views[go], views]), np.concatenate([roots[go], roots]), child_p)
+
     def _argbest(self, scores: np.ndarray, poses: np.ndarray) -> np.ndarray:
         """Each row's best viewpoint, near ties going to the shortest travel (as the greedy planner does)."""
         best = np.argmax(scores, axis=1)
@@ -325,20 +320,20 @@ class RolloutPlanner:
             best[rows] = np.argmin(np.where(tied[rows], travel, np.inf), axis=1)
         return best
 
+    def _marginals(self, beliefs: np.ndarray) -> np.ndarray:
+        """P(block covered) for rows of beliefs, (R, N)."""
+        return np.asarray(self._membership_t @ beliefs[:, : self.search.placements.n_placements].T).T
+
     def _rule_ends(self, beliefs: np.ndarray) -> np.ndarray:
         """The belief-only part of the stop rule (confidence; absent under zoom1-positive)."""
         absent = beliefs[:, self.search.absent_index]
         if self.rule == "zoom1-positive":
             return absent >= self.confidence
-        n_p = self.search.placements.n_placements
-        marginals = np.asarray(self._membership_t @ beliefs[:, :n_p].T).T
-        return np.maximum(marginals.max(axis=1), absent) >= self.confidence
+        return np.maximum(self._marginals(beliefs).max(axis=1), absent) >= self.confidence
 
     def _declared_wrong(self, beliefs: np.ndarray) -> np.ndarray:
         """P(wrong) of the declaration made at each belief: the likeliest block, or absent when likelier."""
-        n_p = self.search.placements.n_placements
-        marginals = np.asarray(self._membership_t @ beliefs[:, :n_p].T).T
-        return 1.0 - np.maximum(marginals.max(axis=1), beliefs[:, self.search.absent_index])
+        return 1.0 - np.maximum(self._marginals(beliefs).max(axis=1), beliefs[:, self.search.absent_index])
 
     # ------------------------------------------------------------------ the sampled estimator
     def simulate(self, belief: np.ndarray, pose: int, first: np.ndarray) -> np.ndarray:
@@ -411,8 +406,7 @@ class RolloutPlanner:
         """Whether each row's declaration is wrong: the positive close-up's block when the zoom1-positive
         rule ended it, else the block most likely covered (or absent, when likelier)."""
         search = self.search
-        n_p = search.placements.n_placements
-        marginals = np.asarray(self._membership_t @ beliefs[:, :n_p].T).T  # (R, N)
+        marginals = self._marginals(beliefs)  # (R, N)
         block = np.argmax(marginals, axis=1)
         says_absent = beliefs[:, search.absent_index] > marginals[np.arange(block.size), block]
         if self.rule == "zoom1-positive":
@@ -426,11 +420,7 @@ class RolloutPlanner:
         return np.where(says_absent, ~is_absent, ~covers)
 
     def _ended(self, posteriors: np.ndarray, views: np.ndarray, seen: np.ndarray) -> np.ndarray:
-        """The scenario's stop rule after each row's snapshot."""
-        if self.rule == "zoom1-positive":  # a zoom-1 positive, or confidence that the object is absent
-            return (seen & self._stops[views]) | (posteriors[:, self.search.absent_index] >= self.confidence)
-        search = self.search
-        marginals = np.asarray(self._membership_t @ posteriors[:, : search.placements.n_placements].T).T
-        best = np.maximum(marginals.max(axis=1), posteriors[:, search.absent_index])
-        return best >= self.confidence
+        """The scenario's stop rule after each row's snapshot: under zoom1-positive also a close-up positive."""
+        ends = self._rule_ends(posteriors)
+        return ends | (seen & self._stops[views]) if self.rule == "zoom1-positive" else ends
 
