@@ -7,11 +7,22 @@ t intervals of the per-episode differences, and divided by the information-theor
 The offline ``policy`` (SARSOP for ``--solver-time`` seconds) runs where the tabular model is small
 enough to solve (the built-in scenario and 10 x 10); ``lookahead`` then values its leaves by it.
 
+The rollout runs at each of ``--rollout-prices`` for a wrong declaration: the scenario's own (30
+snapshots for the built-in rewards) and 10, a price at which its success comes out near the 0.95
+confidence on 10 x 10 (the Lagrange multiplier of the success constraint: minimize snapshots subject
+to success >= confidence). The verdict's best POMDP planner is the one with the fewest snapshots among
+those whose success is at least the confidence.
+
+Every difference is printed twice: plain, and with each episode's luck removed (martingale control
+variates, :mod:`armsearch.evaluation.controlvariates`: the same expectation, cross-fitted so that it
+stays unbiased, with an interval several times narrower); the verdicts use the latter.
+
 Part 2 (1x1 views only, no false alarms): the index rule is optimal there; the POMDP planners
 should match its expected snapshots within the paired interval.
 
     python benchmarks/planners.py [--episodes 200] [--workers 2] [--sizes 0,10,20] [--solver-time 20]
-        [--planners rollout,infogain,greedy,...] [--rollout-min-weight 1e-3] [--skip-index-check]
+        [--planners rollout,infogain,greedy,...] [--rollout-min-weight 1e-3] [--rollout-prices scenario,10]
+        [--skip-index-check]
 
 Size 0 is the built-in scenario. Nothing here asserts: the verdict lines say what was found.
 """
@@ -25,7 +36,7 @@ from dataclasses import dataclass
 from rich.console import Console
 from rich.table import Table
 
-from armsearch.evaluation.metrics import PlannerMetrics
+from armsearch.evaluation.metrics import Interval, PlannerMetrics
 from armsearch.evaluation.montecarlo import EvaluationResult, PlannerSpec, evaluate_planners
 from armsearch.evaluation.specs import planner_spec
 from armsearch.planners.rollout import DEFAULT_MIN_WEIGHT, RolloutPlanner
@@ -76,20 +87,33 @@ def solve(search: SearchModel, seconds: float) -> ScenarioPolicy | None:
     return policy
 
 
-def specs_for(case: Case, policy: ScenarioPolicy | None, rollout_min_weight: float = DEFAULT_MIN_WEIGHT) -> list:
+def specs_for(case: Case, policy: ScenarioPolicy | None, rollout_min_weight: float = DEFAULT_MIN_WEIGHT,
+              rollout_prices: tuple[float | None, ...] = (None,)) -> list:
+    """The planners' specs; ``rollout`` once per price of a wrong declaration (None: the scenario's own,
+    labelled ``rollout``; else ``rollout@PRICE``)."""
     specs = []
     for name in case.planners:
         if name == "policy" and policy is None:
             continue
         if name == "rollout":
-            specs.append(PlannerSpec("rollout", RolloutPlanner, {"min_weight": rollout_min_weight}))
+            for price in rollout_prices:
+                label = "rollout" if price is None else f"rollout@{price:g}"
+                specs.append(PlannerSpec(label, RolloutPlanner, {"min_weight": rollout_min_weight,
+                                                                 "wrong_penalty": price}))
         else:
             specs.append(planner_spec(name, policy if name in ("policy", "lookahead") else None))
     return specs
 
 
-def interval(metrics: PlannerMetrics, reference: str) -> str:
-    versus = metrics.versus.get("snapshots")
+def difference(metrics: PlannerMetrics, controlled: bool = True) -> Interval | None:
+    """The paired difference of snapshots against the reference: with the luck removed (the default,
+    when the records allow it) or plain."""
+    plain = metrics.versus.get("snapshots")
+    return metrics.versus_controlled.get("snapshots", plain) if controlled else plain
+
+
+def interval(metrics: PlannerMetrics, controlled: bool = True) -> str:
+    versus = difference(metrics, controlled)
     if versus is None:
         return ""
     mark = "[green]" if versus.high < 0 else "[red]" if versus.low > 0 else ""
@@ -103,31 +127,41 @@ def report(case: Case, result: EvaluationResult, references: tuple[str, ...]) ->
     bound = result.lower_bound
     table = Table(title=f"{case.search.name}: {result.episodes} paired episodes, information bound "
                         f"{bound:.2f} snapshots", title_justify="left")
+    first = next(iter(by_reference), None)
     for column in ("planner", "snapshots", "success", "wrong", "budget", "travel m", "ms/decision", "/ bound",
-                   *(f"Δ vs {ref}" for ref in by_reference)):
+                   *([f"Δ vs {first}, plain"] if first else []),
+                   *(f"Δ vs {ref}, luck removed" for ref in by_reference)):
         table.add_column(column, justify="right")
     for name in result.planners:
         m = plain[name]
         table.add_row(name, f"{m.snapshots.mean:.2f} ± {m.snapshots.half_width:.2f}", f"{m.success.mean:.3f}",
                       f"{m.wrong.mean:.3f}", str(m.budget_hits), f"{m.travel_m.mean:.2f}",
                       f"{m.decision_ms_median:.1f}", f"{m.snapshots.mean / bound:.2f}" if bound else "—",
-                      *(interval(by_reference[ref][name], ref) if name != ref else "ref" for ref in by_reference))
+                      *([interval(by_reference[first][name], controlled=False) if name != first else "ref"]
+                        if first else []),
+                      *(interval(by_reference[ref][name]) if name != ref else "ref" for ref in by_reference))
     console.print(table)
     return by_reference
 
 
 def verdict_noisy(case: Case, result: EvaluationResult, by_reference: dict) -> None:
     plain = {m.planner: m for m in result.metrics()}
-    pomdp = [n for n in result.planners if n in POMDP_PLANNERS]
-    best = min(pomdp, key=lambda n: plain[n].snapshots.mean)
+    pomdp = [n for n in result.planners if n.split("@")[0] in POMDP_PLANNERS]
     confidence = case.search.scenario.stop.confidence
-    wins = {ref: by_reference[ref][best].versus["snapshots"].high < 0 for ref in by_reference if ref != best}
+    # the best POMDP planner: fewest snapshots among those right at least as often as the confidence
+    qualified = [n for n in pomdp if plain[n].success.mean >= confidence] or pomdp
+    best = min(qualified, key=lambda n: plain[n].snapshots.mean)
+    wins = {ref: difference(by_reference[ref][best]).high < 0 for ref in by_reference if ref != best}
+    plain_wins = {ref: difference(by_reference[ref][best], controlled=False).high < 0
+                  for ref in by_reference if ref != best}
     success = plain[best].success
     console.print(f"verdict {case.search.name}: best POMDP planner {best} "
                   f"({plain[best].snapshots.mean:.2f} snapshots, {plain[best].snapshots.mean / result.lower_bound:.2f}"
                   f" x the bound); fewer snapshots than "
                   + ", ".join(f"{ref} {'yes' if won else 'no'}" for ref, won in wins.items())
-                  + f"; success {success.mean:.3f} [{success.low:.3f}, {success.high:.3f}] against confidence "
+                  + " (luck removed; plain: " + ", ".join(f"{ref} {'yes' if won else 'no'}"
+                                                          for ref, won in plain_wins.items())
+                  + f"); success {success.mean:.3f} [{success.low:.3f}, {success.high:.3f}] against confidence "
                   f"{confidence:g}")
 
 
@@ -137,10 +171,13 @@ def verdict_index(case: Case, result: EvaluationResult) -> None:
     for name in result.planners:
         if name == "index":
             continue
-        versus = metrics[name].versus["snapshots"]
-        same = versus.low <= 0 <= versus.high
-        parts.append(f"{name} {versus.mean:+.2f} [{versus.low:+.2f}, {versus.high:+.2f}] "
-                     f"({'matches' if same else 'differs'})")
+        texts = []
+        for controlled in (False, True):
+            versus = difference(metrics[name], controlled)
+            same = versus.low <= 0 <= versus.high
+            texts.append(f"{versus.mean:+.2f} [{versus.low:+.2f}, {versus.high:+.2f}] "
+                         f"({'matches' if same else 'differs'})")
+        parts.append(f"{name} {texts[0]}, luck removed {texts[1]}")
     console.print(f"verdict {case.search.name} (index rule optimal): " + "; ".join(parts))
 
 
@@ -156,20 +193,24 @@ def main() -> None:
     parser.add_argument("--skip-index-check", action="store_true")
     parser.add_argument("--rollout-min-weight", type=float, default=DEFAULT_MIN_WEIGHT,
                         help="smallest branch probability the rollout's tree expands (larger: faster, coarser)")
+    parser.add_argument("--rollout-prices", default="scenario,10",
+                        help="prices of a wrong declaration the rollout runs at, in snapshots ('scenario': "
+                             "the scenario's own, (correct - wrong) / snapshot cost)")
     args = parser.parse_args()
     names = tuple(args.planners.split(","))
+    prices = tuple(None if p == "scenario" else float(p) for p in args.rollout_prices.split(","))
     for size in (int(s) for s in args.sizes.split(",")):
         case = Case(str(size), scenario(size), names)
         policy = solve(case.search, args.solver_time) if "policy" in names or "lookahead" in names else None
         started = time.perf_counter()
-        result = evaluate_planners(case.search, specs_for(case, policy, args.rollout_min_weight), args.episodes,
+        result = evaluate_planners(case.search, specs_for(case, policy, args.rollout_min_weight, prices), args.episodes,
                                    args.seed, workers=args.workers)
         console.print(f"[dim]{case.search.name}: evaluated in {time.perf_counter() - started:.0f} s[/]")
         verdict_noisy(case, result, report(case, result, (*BASELINES, "index")))
     if not args.skip_index_check:
         case = Case("1x1", scenario(0, one_by_one=True), ("index", "policy", "lookahead", "rollout"))
         policy = solve(case.search, args.solver_time)
-        result = evaluate_planners(case.search, specs_for(case, policy, args.rollout_min_weight), args.episodes,
+        result = evaluate_planners(case.search, specs_for(case, policy, args.rollout_min_weight, prices), args.episodes,
                                    args.seed, workers=args.workers)
         report(case, result, ("index",))
         verdict_index(case, result)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import sqlite3
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -30,7 +31,8 @@ def records(draw: st.DrawFn) -> list[EpisodeRecord]:
                 declared=draw(text), declared_probability=draw(st.floats(0.0, 1.0)),
                 correct=draw(st.booleans()), stopped_by=draw(st.sampled_from(["rule", "planner", "budget"])),
                 snapshots=draw(st.integers(0, 500)), travel_m=draw(finite),
-                decision_ms=tuple(draw(st.lists(finite, max_size=5))), seconds=draw(finite)))
+                decision_ms=tuple(draw(st.lists(finite, max_size=5))), seconds=draw(finite),
+                luck=draw(st.just(()) | st.tuples(*[st.floats(-1e6, 1e6)] * 3))))
     return out
 
 
@@ -130,6 +132,28 @@ def test_a_failed_chunk_writes_nothing_and_earlier_chunks_stay(tmp_path: Path) -
         info = store.run(run)
         assert info.stored == 3 and not info.complete
         assert [r.episode for r in store.episodes(run)] == [0, 1, 2]
+
+
+def test_a_version_1_file_gets_the_luck_column_and_keeps_its_rows(tmp_path: Path) -> None:
+    path = tmp_path / "old.sqlite"
+    with ResultStore(path) as store:
+        run = store.begin_run(scenario_name="s", scenario_toml="", seed=1, episodes=2, planners=[{"name": "a"}],
+                              lower_bound=2.0)
+        store.add_episodes(run, _records("a", [3, 4]))
+    db = sqlite3.connect(path)  # make it the file an older armsearch wrote: no luck column, version 1
+    db.execute("ALTER TABLE episodes DROP COLUMN luck")
+    db.execute("PRAGMA user_version = 1")
+    db.commit()
+    db.close()
+    with ResultStore(path) as store:
+        old = store.episodes(run)
+        assert [r.snapshots for r in old] == [6, 7] and all(r.luck == () for r in old)
+        later = store.begin_run(scenario_name="s", scenario_toml="", seed=2, episodes=1, planners=[{"name": "a"}],
+                                lower_bound=None)
+        store.add_episodes(later, [replace(_records("a", [7])[0], luck=(0.5, -1.0, 2.0))])
+    with ResultStore(path) as store:
+        assert store.episodes(later)[0].luck == (0.5, -1.0, 2.0)
+        assert [r.snapshots for r in store.episodes(run)] == [6, 7]
 
 
 def test_foreign_files_are_refused(tmp_path: Path) -> None:

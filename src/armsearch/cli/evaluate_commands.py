@@ -188,15 +188,19 @@ def _ratio(mean: float, bound: float | None) -> float | None:
 
 
 def metrics_table(metrics: Sequence[PlannerMetrics], reference: str, title: str, compact: bool = False) -> Table:
-    """One row per planner: snapshots with their CI, rates, budget hits, travel, decision times, paired diff.
+    """One row per planner: snapshots with their CI, rates, budget hits, travel, decision times, paired
+    difference of snapshots against ``reference``, plain and with the luck removed.
 
     ``compact`` (for narrow terminals) writes the intervals as ``mean ± half-width`` with one decimal under
-    short headings, and leaves out the episodes column (every planner ran the episodes the title gives)."""
+    short headings, leaves out the episodes column (every planner ran the episodes the title gives) and
+    keeps one difference: with the luck removed where the records allow it, else the plain one."""
     ci = "± 95%" if compact else "[95% CI]"
-    headings = ([f"snapshots\n{ci}", "right", "wrong", "budget", "travel\nm", "ms median\n/ p95",
-                 f"Δ snapshots\nvs {reference} {ci}"] if compact else
+    lucky = any(m.versus_controlled for m in metrics)  # compact: one Δ column, luck removed when it can be
+    headings = ([f"snapshots\n{ci}", "right", "wrong", "budget", "travel\nm", "ms med\n/ p95",
+                 f"Δ vs {reference}\n{'luck removed' if lucky else ci}"] if compact else
                 ["episodes", f"snapshots\nmean {ci}", "success\nrate", "wrong\nrate", "budget\nhits",
-                 "travel m\nmean", "decision ms\nmedian / p95", f"Δ snapshots vs\n{reference} {ci}"])
+                 "travel m\nmean", "decision ms\nmedian / p95", f"Δ snapshots vs\n{reference} {ci}",
+                 f"Δ snapshots, luck\nremoved {ci}"])
     digits = 1 if compact else 2
     table = Table(title=title, title_justify="left", box=box.SIMPLE_HEAD, collapse_padding=compact,
                   pad_edge=not compact)
@@ -205,16 +209,21 @@ def metrics_table(metrics: Sequence[PlannerMetrics], reference: str, title: str,
         table.add_column(escape(heading), justify="right")
     for m in metrics:
         versus = m.versus.get("snapshots")
+        controlled = m.versus_controlled.get("snapshots")
         if m.planner == reference:
-            diff = "reference"
+            diff = controlled_diff = "reference"
         else:
             diff = "—" if versus is None else _fmt_interval(versus, digits, compact=compact, signed=True)
+            controlled_diff = ("—" if controlled is None else
+                               _fmt_interval(controlled, digits, compact=compact, signed=True))
         times = (f"{m.decision_ms_median:.2g}/{m.decision_ms_p95:.2g}" if compact else
                  f"{m.decision_ms_median:.3g} / {m.decision_ms_p95:.3g}")
         cells = [escape(m.planner), str(m.episodes), escape(_fmt_interval(m.snapshots, digits, compact=compact)),
                  f"{m.success.mean:.3f}", f"{m.wrong.mean:.3f}", str(m.budget_hits), f"{m.travel_m.mean:.3f}",
-                 times, escape(diff)]
-        table.add_row(*(cells[:1] + cells[2:] if compact else cells))
+                 times, escape(diff), escape(controlled_diff)]
+        if compact:
+            cells = cells[:1] + cells[2:-2] + [escape(controlled_diff if lucky else diff)]
+        table.add_row(*cells)
     return table
 
 
@@ -231,6 +240,9 @@ def print_report(metrics: Sequence[PlannerMetrics], reference: str, lower_bound:
     """The table, then the information-theoretic lower bound and each planner's ratio to it."""
     console = stdout()
     console.print(_fitting_table(console, metrics, reference, title))
+    if any(m.versus_controlled for m in metrics):
+        console.print("luck removed: the same paired difference with each episode's luck (how its observations "
+                      "compared with what the belief expected) regressed out; unbiased, and narrower")
     at = "" if confidence is None else f" (right with probability >= {confidence:g})"
     if lower_bound is None:
         stdout().print("lower bound on expected snapshots: not recorded")
@@ -258,10 +270,17 @@ def summary_payload(metrics: Sequence[PlannerMetrics], reference: str, lower_bou
             "decisions": m.decisions,
             "lower_bound_ratio": _finite(_ratio(m.snapshots.mean, lower_bound)),
             "snapshots_vs_reference": None if versus is None else
-            {"mean": _finite(versus.mean), "ci": _ci(versus)},
+            {"mean": _finite(versus.mean), "ci": _ci(versus), "controlled": _controlled(m.versus_controlled)},
+            "snapshots_controlled": _controlled(m.controlled),
         }
     return {"planners": planners, "lower_bound_snapshots": _finite(lower_bound), "reference": reference,
             "run_id": run_id, "seed": seed, "episodes": episodes, **extra}
+
+
+def _controlled(intervals: dict[str, Interval]) -> dict[str, Any] | None:
+    """The luck-removed snapshots estimate as ``{"mean", "ci"}``, or None when none was made."""
+    interval = intervals.get("snapshots")
+    return None if interval is None else {"mean": _finite(interval.mean), "ci": _ci(interval)}
 
 
 def _write_plots(records: Sequence[EpisodeRecord], directory: Path) -> list[Path]:

@@ -18,6 +18,11 @@ metrics this is the Wald interval on a proportion). Planners evaluated with comm
 (:mod:`armsearch.evaluation.montecarlo`) are compared on the same episodes: the paired difference
 of a metric is the mean of its per-episode differences with that mean's t interval, much narrower
 than the difference of two independent intervals when the planners see the same truths and noise.
+
+Snapshots also get *controlled* estimates (:mod:`armsearch.evaluation.controlvariates`): the same
+expectation with the episode's luck (its martingale control variates) regressed out, cross-fitted so
+that it stays unbiased. They need the records' ``luck``, which the common-random-numbers evaluation
+records; records without it (stored by an older version) get none.
 """
 
 from __future__ import annotations
@@ -29,11 +34,14 @@ from typing import Any, Literal
 
 import numpy as np
 
+from armsearch.evaluation.controlvariates import FEATURES, controlled_values
 from armsearch.pomdp.errors import ArmsearchError
 
 StopReason = Literal["rule", "planner", "budget"]
 #: The per-episode metrics that get means, intervals and paired differences.
 METRICS: tuple[str, ...] = ("snapshots", "travel_m", "success", "wrong", "hit_budget")
+#: The metrics that also get controlled estimates (luck removed).
+CONTROLLED_METRICS: tuple[str, ...] = ("snapshots",)
 CONFIDENCE = 0.95
 
 
@@ -59,6 +67,9 @@ class EpisodeRecord:
     #: milliseconds of every ``plan`` call, in order
     decision_ms: tuple[float, ...]
     seconds: float
+    #: the episode's luck, one sum of martingale differences per control-variate feature
+    #: (:data:`armsearch.evaluation.controlvariates.FEATURES`); empty when not recorded
+    luck: tuple[float, ...] = ()
 
     @property
     def wrong(self) -> bool:
@@ -95,7 +106,7 @@ class EpisodeRecord:
         """Everything but the wall-clock timings: equal for equal seeds, whatever ran the episode."""
         return (self.planner, self.episode, self.truth, self.truth_name, self.declared,
                 self.declared_probability, self.correct, self.stopped_by, self.snapshots, self.travel_m,
-                self.decisions)
+                self.decisions, self.luck)
 
 
 @dataclass(frozen=True)
@@ -155,6 +166,10 @@ class PlannerMetrics:
     #: paired differences (this planner minus the reference) per metric; empty for the reference itself
     versus: dict[str, Interval] = field(default_factory=dict)
     reference: str | None = None
+    #: controlled estimates (luck removed) of :data:`CONTROLLED_METRICS`, and of their paired differences;
+    #: empty when the records carry no luck or are too few to fit
+    controlled: dict[str, Interval] = field(default_factory=dict)
+    versus_controlled: dict[str, Interval] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {"planner": self.planner, "episodes": self.episodes}
@@ -165,6 +180,11 @@ class PlannerMetrics:
                 "decision_ms_p95": self.decision_ms_p95}
         if self.reference is not None and self.versus:
             out["versus"] = {"reference": self.reference} | {m: iv.as_dict() for m, iv in self.versus.items()}
+        if self.controlled:
+            out["controlled"] = {m: iv.as_dict() for m, iv in self.controlled.items()}
+        if self.reference is not None and self.versus_controlled:
+            out["versus_controlled"] = {"reference": self.reference} | {
+                m: iv.as_dict() for m, iv in self.versus_controlled.items()}
         return out
 
 
@@ -187,13 +207,26 @@ def summarize_planner(records: Sequence[EpisodeRecord], confidence: float = CONF
         raise MetricsError(f"summarize_planner takes the records of one planner, got {names or 'none'}")
     times = np.concatenate([np.asarray(r.decision_ms, dtype=float) for r in records])
     intervals = {m: t_interval((r.value(m) for r in records), confidence) for m in METRICS}
+    controlled = {}
+    if _has_luck(records):
+        episodes = np.array([r.episode for r in records])
+        luck = np.array([r.luck for r in records])
+        for metric in CONTROLLED_METRICS:
+            adjusted = controlled_values(np.array([r.value(metric) for r in records]), luck, episodes)
+            if adjusted is not None:
+                controlled[metric] = t_interval(adjusted, confidence)
     return PlannerMetrics(
         planner=names[0], episodes=len(records), **intervals,
         budget_hits=sum(r.hit_budget for r in records), wrong_declarations=sum(r.wrong for r in records),
         decisions=int(times.size),
         decision_ms_median=float(np.median(times)) if times.size else math.nan,
         decision_ms_p95=float(np.percentile(times, 95)) if times.size else math.nan,
+        controlled=controlled,
     )
+
+
+def _has_luck(records: Iterable[EpisodeRecord]) -> bool:
+    return all(len(r.luck) == len(FEATURES) for r in records)
 
 
 def paired_difference(records: Sequence[EpisodeRecord], planner: str, reference: str, metric: str,
@@ -202,18 +235,38 @@ def paired_difference(records: Sequence[EpisodeRecord], planner: str, reference:
 
     Both planners must have run exactly the same episodes (the common random numbers pair them).
     """
+    a, b = _paired(records, planner, reference)
+    return t_interval((a[e].value(metric) - b[e].value(metric) for e in sorted(a)), confidence)
+
+
+def controlled_difference(records: Sequence[EpisodeRecord], planner: str, reference: str, metric: str,
+                          confidence: float = CONFIDENCE) -> Interval | None:
+    """:func:`paired_difference` with both planners' luck regressed out (cross-fitted, unbiased); None
+    when a planner's records carry no luck or there are too few episodes to fit."""
+    a, b = _paired(records, planner, reference)
+    episodes = sorted(a)
+    if not (_has_luck(a.values()) and _has_luck(b.values())):
+        return None
+    differences = np.array([a[e].value(metric) - b[e].value(metric) for e in episodes])
+    luck = np.array([a[e].luck + b[e].luck for e in episodes])
+    adjusted = controlled_values(differences, luck, np.array(episodes))
+    return None if adjusted is None else t_interval(adjusted, confidence)
+
+
+def _paired(records: Sequence[EpisodeRecord], planner: str, reference: str
+            ) -> tuple[dict[int, EpisodeRecord], dict[int, EpisodeRecord]]:
     groups = _by_planner(records)
     for name in (planner, reference):
         if name not in groups:
             raise MetricsError(f"no records of planner {name!r}; planners: {', '.join(groups) or 'none'}")
-    a = {r.episode: r.value(metric) for r in groups[planner]}
-    b = {r.episode: r.value(metric) for r in groups[reference]}
+    a = {r.episode: r for r in groups[planner]}
+    b = {r.episode: r for r in groups[reference]}
     if a.keys() != b.keys():
         only_a, only_b = sorted(a.keys() - b.keys()), sorted(b.keys() - a.keys())
         raise MetricsError(f"planners {planner!r} and {reference!r} ran different episodes (only {planner}: "
                            f"{only_a[:5]}, only {reference}: {only_b[:5]}); paired differences need the "
                            "same ones")
-    return t_interval((a[e] - b[e] for e in sorted(a)), confidence)
+    return a, b
 
 
 def summarize(records: Sequence[EpisodeRecord], reference: str | None = None,
@@ -228,6 +281,8 @@ def summarize(records: Sequence[EpisodeRecord], reference: str | None = None,
         summary = summarize_planner(group, confidence)
         if reference is not None and name != reference:
             versus = {m: paired_difference(records, name, reference, m, confidence) for m in METRICS}
-            summary = replace(summary, versus=versus, reference=reference)
+            controlled = {m: iv for m in CONTROLLED_METRICS
+                          if (iv := controlled_difference(records, name, reference, m, confidence)) is not None}
+            summary = replace(summary, versus=versus, reference=reference, versus_controlled=controlled)
         out.append(summary)
     return out

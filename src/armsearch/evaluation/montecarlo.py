@@ -7,6 +7,9 @@ the object iff ``default_rng([seed, i, 1, v, k]).random() < P(O1 | v, truth)`` (
 Two planners that look at the same viewpoint for the k-th time see the same outcome, so their
 per-episode differences carry no noise of their own.
 
+Every record also carries the episode's luck (:func:`~armsearch.evaluation.controlvariates.episode_luck`),
+from which the metrics make controlled estimates: the same expectations with far narrower intervals.
+
 Every number an episode produces except its wall-clock timings is a function of (seed, episode,
 planner) only, so the results are identical whatever runs them: one process (``workers=1``), a
 ``ProcessPoolExecutor`` over chunks of episodes, or a Dask cluster (``scheduler="tcp://HOST:PORT"``).
@@ -36,11 +39,12 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 
 from armsearch.evaluation.bounds import information_lower_bound
+from armsearch.evaluation.controlvariates import episode_luck
 from armsearch.evaluation.episode import run_episode, sample_truth
 from armsearch.evaluation.metrics import CONFIDENCE, EpisodeRecord, PlannerMetrics, summarize
 from armsearch.planners.base import Decision, Planner
 from armsearch.pomdp.errors import ArmsearchError
-from armsearch.search.detection import NOT_SEEN, SEEN
+from armsearch.search.detection import NOT_SEEN, OBSERVATIONS, SEEN
 from armsearch.search.scenario import parse_scenario
 from armsearch.search.structured import SearchModel
 
@@ -252,7 +256,9 @@ def run_crn_episode(search: SearchModel, name: str, planner: Planner, seed: int,
         declared=declared, declared_probability=float(result.declaration.probability),
         correct=bool(result.correct), stopped_by=result.stopped_by, snapshots=result.snapshots,
         travel_m=result.travel_m, decision_ms=tuple(1000.0 * s for s in timed.seconds),
-        seconds=result.seconds)
+        seconds=result.seconds,
+        luck=episode_luck(search, result.prior, [(s.viewpoint, OBSERVATIONS.index(s.observation))
+                                                 for s in result.steps]))
 
 
 def run_episodes(search: SearchModel, planners: Sequence[tuple[str, Planner]], seed: int,

@@ -6,12 +6,14 @@ Tables::
          bound_confidence, max_snapshots)
     episodes(run_id, planner, episode, truth, truth_name, declared, declared_probability, correct, wrong,
              snapshots, travel_m, hit_budget, stopped_by, decisions, decision_ms_median, decision_ms_p95,
-             decision_ms, seconds)
+             decision_ms, seconds, luck)
 
 ``planners`` is the JSON list of the planner specs' descriptions; ``decision_ms`` is the JSON list
 of every decision's time (the per-episode median and p95 are kept alongside for SQL queries; the
 per-planner pooled statistics need the full lists). ``bound_confidence`` is the success probability
 the lower bound was computed at; ``max_snapshots`` the budget override (NULL: the scenario's).
+``luck`` is the JSON list of the episode's control-variate sums (NULL: not recorded). A file of
+schema version 1 (before ``luck``) gets the column when opened; its old rows keep NULL.
 ``wrong`` and ``hit_budget`` follow :mod:`armsearch.evaluation.metrics`. A later run adds rows and
 never touches earlier ones; rows of an interrupted run stay (its ``runs.episodes`` is what was
 asked, :attr:`RunInfo.stored` what arrived).
@@ -34,7 +36,7 @@ from armsearch.pomdp.errors import ArmsearchError
 if TYPE_CHECKING:
     from armsearch.evaluation.montecarlo import EvaluationResult
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS runs (
     run_id INTEGER PRIMARY KEY AUTOINCREMENT,
@@ -67,12 +69,13 @@ CREATE TABLE IF NOT EXISTS episodes (
     decision_ms_p95 REAL,
     decision_ms TEXT NOT NULL,
     seconds REAL NOT NULL,
+    luck TEXT,
     PRIMARY KEY (run_id, planner, episode)
 );
 """
 _EPISODE_COLUMNS = ("run_id", "planner", "episode", "truth", "truth_name", "declared", "declared_probability",
                     "correct", "wrong", "snapshots", "travel_m", "hit_budget", "stopped_by", "decisions",
-                    "decision_ms_median", "decision_ms_p95", "decision_ms", "seconds")
+                    "decision_ms_median", "decision_ms_p95", "decision_ms", "seconds", "luck")
 
 
 class StoreError(ArmsearchError):
@@ -122,11 +125,13 @@ class ResultStore:
         except sqlite3.DatabaseError as exc:
             raise StoreError(f"{self.path}: not an SQLite results file ({exc})") from exc
         known = {"runs", "episodes", "sqlite_sequence"}
-        if tables and (version != SCHEMA_VERSION or not tables <= known):
+        if tables and (version not in (1, SCHEMA_VERSION) or not tables <= known):
             self._db.close()
             raise StoreError(f"{self.path}: an SQLite file that is not an armsearch results store (schema "
                              f"version {version}, tables {sorted(tables)}); use another results file")
         with self._db:
+            if "episodes" in tables and version == 1:
+                self._db.execute("ALTER TABLE episodes ADD COLUMN luck TEXT")
             self._db.executescript(_SCHEMA)
             self._db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
         self._db.execute("PRAGMA foreign_keys = ON")
@@ -157,7 +162,8 @@ class ResultStore:
         rows = [(int(run_id), r.planner, r.episode, r.truth, r.truth_name, r.declared, r.declared_probability,
                  int(r.correct), int(r.wrong), r.snapshots, r.travel_m, int(r.hit_budget), r.stopped_by,
                  r.decisions, _real(r.decision_ms_median), _real(r.decision_ms_p95),
-                 json.dumps(list(r.decision_ms)), r.seconds) for r in records]
+                 json.dumps(list(r.decision_ms)), r.seconds,
+                 json.dumps(list(r.luck), allow_nan=False) if r.luck else None) for r in records]
         placeholders = ", ".join("?" * len(_EPISODE_COLUMNS))
         try:
             with self._db:
@@ -198,14 +204,15 @@ class ResultStore:
         """The episode records of a run (optionally of one planner), by planner order then episode."""
         info = self.run(run_id)
         query = ("SELECT planner, episode, truth, truth_name, declared, declared_probability, correct, "
-                 "stopped_by, snapshots, travel_m, decision_ms, seconds FROM episodes WHERE run_id = ?")
+                 "stopped_by, snapshots, travel_m, decision_ms, seconds, luck FROM episodes WHERE run_id = ?")
         params: tuple[Any, ...] = (run_id,)
         if planner is not None:
             query += " AND planner = ?"
             params += (planner,)
         records = [EpisodeRecord(p, int(e), int(t), tn, d, float(dp), bool(c), s, int(n), float(tm),
-                                 tuple(float(x) for x in json.loads(ms)), float(sec))
-                   for p, e, t, tn, d, dp, c, s, n, tm, ms, sec in self._db.execute(query, params)]
+                                 tuple(float(x) for x in json.loads(ms)), float(sec),
+                                 () if luck is None else tuple(float(x) for x in json.loads(luck)))
+                   for p, e, t, tn, d, dp, c, s, n, tm, ms, sec, luck in self._db.execute(query, params)]
         order = {name: i for i, name in enumerate(info.planner_names)}
         return sorted(records, key=lambda r: (order.get(r.planner, len(order)), r.planner, r.episode))
 
