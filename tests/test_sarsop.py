@@ -206,7 +206,8 @@ def test_bounds_are_valid_and_bracket_the_exact_value(model: TabularPOMDP) -> No
     assert result.upper >= exact - tail - 1e-9
     # and never worse than where it started
     assert result.lower >= np.max(blind_values(model) @ model.initial_belief) - 1e-9
-    assert result.upper <= fib_values(model).max(axis=0) @ model.initial_belief + 1e-9  # the initial sawtooth
+    # the initial sawtooth: its own FIB corners (fib_values stops its iteration elsewhere, within 1e-7)
+    assert result.upper <= fib_corners(model) @ model.initial_belief + 1e-9
 
 
 @st.composite
