@@ -128,13 +128,15 @@ def report(case: Case, result: EvaluationResult, references: tuple[str, ...]) ->
     table = Table(title=f"{case.search.name}: {result.episodes} paired episodes, information bound "
                         f"{bound:.2f} snapshots", title_justify="left")
     first = next(iter(by_reference), None)
-    for column in ("planner", "snapshots", "success", "wrong", "budget", "travel m", "ms/decision", "/ bound",
+    for column in ("planner", "snapshots", "success counted / by probability", "wrong", "budget", "travel m",
+                   "ms/decision", "/ bound",
                    *([f"Δ vs {first}, plain"] if first else []),
                    *(f"Δ vs {ref}, luck removed" for ref in by_reference)):
         table.add_column(column, justify="right")
     for name in result.planners:
         m = plain[name]
-        table.add_row(name, f"{m.snapshots.mean:.2f} ± {m.snapshots.half_width:.2f}", f"{m.success.mean:.3f}",
+        table.add_row(name, f"{m.snapshots.mean:.2f} ± {m.snapshots.half_width:.2f}",
+                      f"{m.success.mean:.3f} / {success_of(m).mean:.3f} ± {success_of(m).half_width:.3f}",
                       f"{m.wrong.mean:.3f}", str(m.budget_hits), f"{m.travel_m.mean:.2f}",
                       f"{m.decision_ms_median:.1f}", f"{m.snapshots.mean / bound:.2f}" if bound else "—",
                       *([interval(by_reference[first][name], controlled=False) if name != first else "ref"]
@@ -144,25 +146,30 @@ def report(case: Case, result: EvaluationResult, references: tuple[str, ...]) ->
     return by_reference
 
 
+def success_of(metrics: PlannerMetrics) -> Interval:
+    """The success rate by the declarations' probabilities (same expectation, narrower), else plain."""
+    return metrics.controlled.get("success", metrics.success)
+
+
 def verdict_noisy(case: Case, result: EvaluationResult, by_reference: dict) -> None:
     plain = {m.planner: m for m in result.metrics()}
     pomdp = [n for n in result.planners if n.split("@")[0] in POMDP_PLANNERS]
     confidence = case.search.scenario.stop.confidence
     # the best POMDP planner: fewest snapshots among those right at least as often as the confidence
-    qualified = [n for n in pomdp if plain[n].success.mean >= confidence] or pomdp
+    qualified = [n for n in pomdp if success_of(plain[n]).mean >= confidence] or pomdp
     best = min(qualified, key=lambda n: plain[n].snapshots.mean)
     wins = {ref: difference(by_reference[ref][best]).high < 0 for ref in by_reference if ref != best}
     plain_wins = {ref: difference(by_reference[ref][best], controlled=False).high < 0
                   for ref in by_reference if ref != best}
-    success = plain[best].success
+    success = success_of(plain[best])
     console.print(f"verdict {case.search.name}: best POMDP planner {best} "
                   f"({plain[best].snapshots.mean:.2f} snapshots, {plain[best].snapshots.mean / result.lower_bound:.2f}"
                   f" x the bound); fewer snapshots than "
                   + ", ".join(f"{ref} {'yes' if won else 'no'}" for ref, won in wins.items())
                   + " (luck removed; plain: " + ", ".join(f"{ref} {'yes' if won else 'no'}"
                                                           for ref, won in plain_wins.items())
-                  + f"); success {success.mean:.3f} [{success.low:.3f}, {success.high:.3f}] against confidence "
-                  f"{confidence:g}")
+                  + f"); success {success.mean:.3f} [{success.low:.3f}, {success.high:.3f}] (by the declarations' "
+                  f"probabilities; counted: {plain[best].success.mean:.3f}) against confidence {confidence:g}")
 
 
 def verdict_index(case: Case, result: EvaluationResult) -> None:

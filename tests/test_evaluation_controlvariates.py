@@ -99,6 +99,17 @@ def test_controlled_estimate_agrees_with_the_exact_value_and_is_narrower(noisy: 
     assert controlled.half_width < 0.5 * summary.snapshots.half_width
 
 
+@pytest.mark.parametrize("choice", ["most_likely", "greedy"])
+def test_success_by_the_declarations_probability_agrees_with_the_exact_value(noisy: SearchModel,
+                                                                             choice: str) -> None:
+    result = evaluate_planners(noisy, [PlannerSpec(choice, ChoicePlanner, {"choice": choice})], 600, seed=5)
+    _, exact = exact_expectation(noisy, most_likely_choice if choice == "most_likely" else greedy_choice, budget=6)
+    (summary,) = result.metrics()
+    controlled = summary.controlled["success"]
+    assert abs(controlled.mean - exact) < 4 * controlled.std / math.sqrt(600)
+    assert controlled.half_width < summary.success.half_width
+
+
 def test_paired_controlled_difference_is_narrower_and_agrees() -> None:
     wide = tiny_search(2, 5, q1=0.9, false_alarm=0.05, q2=0.7, absent=0.2, size=(2, 1), orientations=(0, 90),
                        rule="zoom1-positive", max_snapshots=6, name="wide-box")  # paths part: luck unshared
@@ -153,9 +164,10 @@ def test_too_few_episodes_or_no_luck_give_no_controlled_estimate() -> None:
                              0.0, luck)
 
     old = [record(p, e, ()) for p in ("a", "b") for e in range(200)]  # stored before luck was recorded
-    for m in summarize(old, reference="a"):
-        assert m.controlled == {} and m.versus_controlled == {}
+    for m in summarize(old, reference="a"):  # success needs no luck: only the declarations' probabilities
+        assert set(m.controlled) == {"success"}
+        assert set(m.versus_controlled) == (set() if m.planner == "a" else {"success"})
     new = [record(p, e, (0.1 * e, 0.0, 0.0)) for p in ("a", "b") for e in range(200)]
     summaries = {m.planner: m for m in summarize(new, reference="a")}
-    assert set(summaries["a"].controlled) == {"snapshots"}
+    assert set(summaries["a"].controlled) == {"snapshots", "success"}
     assert summaries["b"].versus_controlled["snapshots"].mean == pytest.approx(0.0)

@@ -272,14 +272,15 @@ def summary_payload(metrics: Sequence[PlannerMetrics], reference: str, lower_bou
             "snapshots_vs_reference": None if versus is None else
             {"mean": _finite(versus.mean), "ci": _ci(versus), "controlled": _controlled(m.versus_controlled)},
             "snapshots_controlled": _controlled(m.controlled),
+            "success_controlled": _controlled(m.controlled, "success"),
         }
     return {"planners": planners, "lower_bound_snapshots": _finite(lower_bound), "reference": reference,
             "run_id": run_id, "seed": seed, "episodes": episodes, **extra}
 
 
-def _controlled(intervals: dict[str, Interval]) -> dict[str, Any] | None:
-    """The luck-removed snapshots estimate as ``{"mean", "ci"}``, or None when none was made."""
-    interval = intervals.get("snapshots")
+def _controlled(intervals: dict[str, Interval], metric: str = "snapshots") -> dict[str, Any] | None:
+    """A controlled (luck-removed) estimate as ``{"mean", "ci"}``, or None when none was made."""
+    interval = intervals.get(metric)
     return None if interval is None else {"mean": _finite(interval.mean), "ci": _ci(interval)}
 
 

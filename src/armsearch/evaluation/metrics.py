@@ -19,10 +19,16 @@ metrics this is the Wald interval on a proportion). Planners evaluated with comm
 of a metric is the mean of its per-episode differences with that mean's t interval, much narrower
 than the difference of two independent intervals when the planners see the same truths and noise.
 
-Snapshots also get *controlled* estimates (:mod:`armsearch.evaluation.controlvariates`): the same
-expectation with the episode's luck (its martingale control variates) regressed out, cross-fitted so
-that it stays unbiased. They need the records' ``luck``, which the common-random-numbers evaluation
-records; records without it (stored by an older version) get none.
+Two metrics also get *controlled* estimates, of the same expectation with less noise:
+
+* ``snapshots`` (:mod:`armsearch.evaluation.controlvariates`): the episode's luck (its martingale
+  control variates) regressed out, cross-fitted so that it stays unbiased. They need the records'
+  ``luck``, which the common-random-numbers evaluation records; records without it (stored by an older
+  version) get none.
+* ``success``: the probability, under the final belief, that the declaration is right
+  (``declared_probability``) instead of whether it was (Rao-Blackwellization: the truth given
+  everything observed is distributed as that belief, so the two have the same expectation, and the
+  probability varies far less than a 0/1 outcome).
 """
 
 from __future__ import annotations
@@ -41,7 +47,7 @@ StopReason = Literal["rule", "planner", "budget"]
 #: The per-episode metrics that get means, intervals and paired differences.
 METRICS: tuple[str, ...] = ("snapshots", "travel_m", "success", "wrong", "hit_budget")
 #: The metrics that also get controlled estimates (luck removed).
-CONTROLLED_METRICS: tuple[str, ...] = ("snapshots",)
+CONTROLLED_METRICS: tuple[str, ...] = ("snapshots", "success")
 CONFIDENCE = 0.95
 
 
@@ -209,12 +215,11 @@ def summarize_planner(records: Sequence[EpisodeRecord], confidence: float = CONF
     intervals = {m: t_interval((r.value(m) for r in records), confidence) for m in METRICS}
     controlled = {}
     if _has_luck(records):
-        episodes = np.array([r.episode for r in records])
-        luck = np.array([r.luck for r in records])
-        for metric in CONTROLLED_METRICS:
-            adjusted = controlled_values(np.array([r.value(metric) for r in records]), luck, episodes)
-            if adjusted is not None:
-                controlled[metric] = t_interval(adjusted, confidence)
+        adjusted = controlled_values(np.array([r.value("snapshots") for r in records]),
+                                     np.array([r.luck for r in records]), np.array([r.episode for r in records]))
+        if adjusted is not None:
+            controlled["snapshots"] = t_interval(adjusted, confidence)
+    controlled["success"] = t_interval((r.declared_probability for r in records), confidence)
     return PlannerMetrics(
         planner=names[0], episodes=len(records), **intervals,
         budget_hits=sum(r.hit_budget for r in records), wrong_declarations=sum(r.wrong for r in records),
@@ -241,10 +246,15 @@ def paired_difference(records: Sequence[EpisodeRecord], planner: str, reference:
 
 def controlled_difference(records: Sequence[EpisodeRecord], planner: str, reference: str, metric: str,
                           confidence: float = CONFIDENCE) -> Interval | None:
-    """:func:`paired_difference` with both planners' luck regressed out (cross-fitted, unbiased); None
-    when a planner's records carry no luck or there are too few episodes to fit."""
+    """:func:`paired_difference` of a controlled estimate (module docstring): snapshots with both planners'
+    luck regressed out (cross-fitted, unbiased; None when a planner's records carry no luck or there are
+    too few episodes to fit), success by the declarations' probabilities."""
+    if metric not in CONTROLLED_METRICS:
+        raise MetricsError(f"no controlled estimate of {metric!r}; there are: {', '.join(CONTROLLED_METRICS)}")
     a, b = _paired(records, planner, reference)
     episodes = sorted(a)
+    if metric == "success":
+        return t_interval((a[e].declared_probability - b[e].declared_probability for e in episodes), confidence)
     if not (_has_luck(a.values()) and _has_luck(b.values())):
         return None
     differences = np.array([a[e].value(metric) - b[e].value(metric) for e in episodes])
