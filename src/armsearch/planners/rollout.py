@@ -35,10 +35,12 @@ wrong declarations, the Lagrange multiplier of the success constraint. Two estim
 The base policy is :class:`~armsearch.planners.heuristics.GreedyPlanner` (expected information gain per
 unit cost).
 
-Measured (seed 0, paired episodes, tree estimator, price 30): on the built-in scenario, 1000 episodes,
-7.28 +- 0.22 snapshots against greedy's 7.78, -0.50 [-0.77, -0.23], at a success of 0.968 against
-0.962, 44 ms per decision; at 10 x 10, 1000 episodes, +0.16 [-0.11, +0.43] snapshots at a success of
-0.977 against 0.959 (with a price of 20: +0.02 [-0.25, +0.28], success 0.974).
+The price trades snapshots for success. Measured (seed 0, 1000 paired episodes, tree estimator;
+differences against greedy with the luck removed, success by the declarations' probabilities, see
+:mod:`armsearch.evaluation.controlvariates`): on the built-in scenario, price 30 (the scenario's):
+-0.28 [-0.31, -0.24] snapshots at a success of 0.971 (greedy 0.965); price 10: -0.45 [-0.48, -0.42]
+at 0.963; about 30 ms per decision. At 10 x 10, price 30: +0.10 [+0.06, +0.13] at 0.971; price 10:
+-0.11 [-0.14, -0.08] at 0.960 (greedy 0.962); 100 ms per decision.
 """
 
 from __future__ import annotations
