@@ -8,10 +8,11 @@ The offline ``policy`` (SARSOP for ``--solver-time`` seconds) runs where the tab
 enough to solve (the built-in scenario and 10 x 10); ``lookahead`` then values its leaves by it.
 
 The rollout runs at each of ``--rollout-prices`` for a wrong declaration: the scenario's own (30
-snapshots for the built-in rewards) and 10, a price at which its success comes out near the 0.95
-confidence on 10 x 10 (the Lagrange multiplier of the success constraint: minimize snapshots subject
-to success >= confidence). The verdict's best POMDP planner is the one with the fewest snapshots among
-those whose success is at least the confidence.
+snapshots for the built-in rewards) and 10, a price at which its success comes out near greedy's
+and above the 0.95 confidence (the price is the Lagrange multiplier of the success constraint:
+minimize snapshots subject to success >= confidence; chosen by a sweep of prices 0 to 30 at 10 x 10).
+The verdict's best POMDP planner is the one with the fewest snapshots among those whose success is
+at least the confidence.
 
 Every difference is printed twice: plain, and with each episode's luck removed (martingale control
 variates, :mod:`armsearch.evaluation.controlvariates`: the same expectation, cross-fitted so that it

@@ -478,9 +478,15 @@ def _run_pool(workers: int, payload: Payload, tasks: list[Chunk],
                 finished(task.start, future.result())
     except BaseException:
         processes = list(getattr(pool, "_processes", {}).values())  # CPython keeps them there
+        manager = getattr(pool, "_executor_manager_thread", None)
         pool.shutdown(wait=False, cancel_futures=True)
         for process in processes:
             process.terminate()
+        # let the pool's manager thread see its workers gone and close its wake-up pipe now: left running,
+        # it races the interpreter's exit hook, which then writes to the closing pipe (Python 3.11 prints
+        # "Exception ignored ... OSError: Bad file descriptor")
+        if manager is not None:
+            manager.join(timeout=30)
         raise
     pool.shutdown()
 
