@@ -172,8 +172,8 @@ class PlannerMetrics:
     #: paired differences (this planner minus the reference) per metric; empty for the reference itself
     versus: dict[str, Interval] = field(default_factory=dict)
     reference: str | None = None
-    #: controlled estimates (luck removed) of :data:`CONTROLLED_METRICS`, and of their paired differences;
-    #: empty when the records carry no luck or are too few to fit
+    #: controlled estimates of :data:`CONTROLLED_METRICS` (module docstring), and of their paired
+    #: differences; snapshots only when the records carry luck and are enough to fit
     controlled: dict[str, Interval] = field(default_factory=dict)
     versus_controlled: dict[str, Interval] = field(default_factory=dict)
 
