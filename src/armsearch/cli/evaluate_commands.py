@@ -187,6 +187,11 @@ def _ratio(mean: float, bound: float | None) -> float | None:
     return mean / bound
 
 
+def _luck_removed(metrics: Sequence[PlannerMetrics]) -> bool:
+    """Some planner has a luck-removed difference of snapshots (records stored before luck have none)."""
+    return any("snapshots" in m.versus_controlled for m in metrics)
+
+
 def metrics_table(metrics: Sequence[PlannerMetrics], reference: str, title: str, compact: bool = False) -> Table:
     """One row per planner: snapshots with their CI, rates, budget hits, travel, decision times, paired
     difference of snapshots against ``reference``, plain and with the luck removed.
@@ -195,7 +200,7 @@ def metrics_table(metrics: Sequence[PlannerMetrics], reference: str, title: str,
     short headings, leaves out the episodes column (every planner ran the episodes the title gives) and
     keeps one difference: with the luck removed where the records allow it, else the plain one."""
     ci = "± 95%" if compact else "[95% CI]"
-    lucky = any(m.versus_controlled for m in metrics)  # compact: one Δ column, luck removed when it can be
+    lucky = _luck_removed(metrics)  # compact: one Δ column, luck removed when it can be
     headings = ([f"snapshots\n{ci}", "right", "wrong", "budget", "travel\nm", "ms med\n/ p95",
                  f"Δ vs {reference}\n{'luck removed' if lucky else ci}"] if compact else
                 ["episodes", f"snapshots\nmean {ci}", "success\nrate", "wrong\nrate", "budget\nhits",
@@ -240,7 +245,7 @@ def print_report(metrics: Sequence[PlannerMetrics], reference: str, lower_bound:
     """The table, then the information-theoretic lower bound and each planner's ratio to it."""
     console = stdout()
     console.print(_fitting_table(console, metrics, reference, title))
-    if any(m.versus_controlled for m in metrics):
+    if _luck_removed(metrics):
         console.print("luck removed: the same paired difference with each episode's luck (how its observations "
                       "compared with what the belief expected) regressed out; unbiased, and narrower")
     at = "" if confidence is None else f" (right with probability >= {confidence:g})"
