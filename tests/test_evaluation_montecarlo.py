@@ -68,7 +68,7 @@ def test_sensor_uses_the_documented_stream(noisy: SearchModel) -> None:
         count[v] = k + 1
         u = np.random.default_rng([seed, episode, 1, v, k]).random()
         expected.append(SEEN if u < p_seen[v] else NOT_SEEN)
-    assert [sensor.observe(v) for v in looks] == expected
+    assert [sensor.observe(v).observation for v in looks] == expected
     assert crn_uniform(seed, episode, 3, 1) == np.random.default_rng([seed, episode, 1, 3, 1]).random()
 
 
@@ -76,8 +76,8 @@ def test_the_kth_look_at_a_viewpoint_does_not_depend_on_other_looks(noisy: Searc
     for episode in range(30):
         truth = episode_truth(noisy, 4, episode)
         a, b = CRNSensor(noisy, truth, 4, episode), CRNSensor(noisy, truth, 4, episode)
-        first = [a.observe(1), a.observe(6), a.observe(1), a.observe(9)]
-        second = [b.observe(9), b.observe(1), b.observe(1), b.observe(6)]
+        first = [a.observe(v).observation for v in (1, 6, 1, 9)]
+        second = [b.observe(v).observation for v in (9, 1, 1, 6)]
         assert (first[0], first[2], first[1], first[3]) == (second[1], second[2], second[3], second[0])
 
 
@@ -86,7 +86,7 @@ def test_sensor_frequencies_follow_the_detection_model(noisy: SearchModel) -> No
     view = int(np.argmax(noisy.likelihood_table()[:, 0, truth] < 0.5))  # a view that rarely sees the truth
     p = float(noisy.likelihood_table()[view, 0, truth])
     n = 3000
-    seen = sum(CRNSensor(noisy, truth, 0, episode).observe(view) == SEEN for episode in range(n))
+    seen = sum(CRNSensor(noisy, truth, 0, episode).observe(view).observation == SEEN for episode in range(n))
     assert abs(seen / n - p) < 4.5 * math.sqrt(p * (1 - p) / n) + 1e-9
 
 

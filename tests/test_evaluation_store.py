@@ -75,7 +75,7 @@ def test_round_trip_and_append(first: list[EpisodeRecord], second: list[EpisodeR
 
 def _records(planner: str, episodes: range, snapshots: int = 3) -> list[EpisodeRecord]:
     return [EpisodeRecord(planner, e, 1, "r0c1o0", "r0c1", 0.97, e % 3 != 0, "rule", snapshots + e, 0.1 * e,
-                          (0.5, 0.25 * e), 0.002) for e in episodes]
+                          (0.5, 0.25 * e), 0.002, robot_seconds=2.0 + e) for e in episodes]
 
 
 def test_episode_rows_hold_the_requested_columns(tmp_path: Path) -> None:
@@ -141,7 +141,9 @@ def test_a_version_1_file_gets_the_luck_column_and_keeps_its_rows(tmp_path: Path
                               lower_bound=2.0)
         store.add_episodes(run, _records("a", [3, 4]))
     db = sqlite3.connect(path)  # make it the file an older armsearch wrote: no luck column, version 1
-    db.execute("ALTER TABLE episodes DROP COLUMN luck")
+    for column in ("luck", "robot_seconds", "localize_seconds", "gone", "intercepted", "success_probability",
+                   "success"):
+        db.execute(f"ALTER TABLE episodes DROP COLUMN {column}")
     db.execute("PRAGMA user_version = 1")
     db.commit()
     db.close()
@@ -154,6 +156,36 @@ def test_a_version_1_file_gets_the_luck_column_and_keeps_its_rows(tmp_path: Path
     with ResultStore(path) as store:
         assert store.episodes(later)[0].luck == (0.5, -1.0, 2.0)
         assert [r.snapshots for r in store.episodes(run)] == [6, 7]
+
+
+def test_a_version_2_file_gets_the_robot_clock_columns_and_keeps_its_rows(tmp_path: Path) -> None:
+    path = tmp_path / "v2.sqlite"
+    with ResultStore(path) as store:
+        run = store.begin_run(scenario_name="s", scenario_toml="", seed=1, episodes=2, planners=[{"name": "a"}],
+                              lower_bound=2.0)
+        store.add_episodes(run, [replace(r, luck=(1.0, 2.0, 3.0)) for r in _records("a", [3, 4])])
+    db = sqlite3.connect(path)  # the file armsearch wrote before the robot clock: version 2
+    for column in ("robot_seconds", "localize_seconds", "gone", "intercepted", "success_probability", "success"):
+        db.execute(f"ALTER TABLE episodes DROP COLUMN {column}")
+    db.execute("PRAGMA user_version = 2")
+    db.commit()
+    db.close()
+    with ResultStore(path) as store:
+        old = store.episodes(run)
+        assert [r.luck for r in old] == [(1.0, 2.0, 3.0)] * 2
+        assert all(math.isnan(r.robot_seconds) and r.intercepted is None and r.success_probability is None
+                   for r in old)
+        assert [r.success_estimate for r in old] == [0.97, 0.97]  # the declaration's probability stands in
+        later = store.begin_run(scenario_name="s", scenario_toml="", seed=2, episodes=1, planners=[{"name": "a"}],
+                                lower_bound=None)
+        store.add_episodes(later, [replace(_records("a", [7])[0], gone=True, intercepted=False,
+                                           success_probability=0.25, localize_seconds=4.0, succeeded=False)])
+    with ResultStore(path) as store:
+        (record,) = store.episodes(later)
+        assert (record.gone, record.intercepted, record.success_probability, record.robot_seconds,
+                record.localize_seconds, record.success, record.correct) == (True, False, 0.25, 9.0, 4.0, False, True)
+        assert all(r.success == r.correct for r in store.episodes(run))  # no success column: as before
+        assert sqlite3.connect(path).execute("PRAGMA user_version").fetchone()[0] == 3
 
 
 def test_foreign_files_are_refused(tmp_path: Path) -> None:

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from armsearch.evaluation.episode import Episode, ModelSensor, run_episode, sample_truth
+from armsearch.evaluation.episode import Episode, ModelSensor, Reading, run_episode, sample_truth
 from armsearch.planners.heuristics import (
     PLANNERS,
     CoarseToFinePlanner,
@@ -67,10 +67,13 @@ def seed_box() -> SearchModel:
 
 
 class NeverSeen:
-    """A sensor that never sees the object."""
+    """A sensor that never sees the object (each snapshot takes a second)."""
 
-    def observe(self, viewpoint: int) -> int:
-        return NOT_SEEN
+    def observe(self, viewpoint: int, now_s: float = 0.0) -> Reading:
+        return Reading(NOT_SEEN, now_s + 1.0, now_s + 1.0)
+
+    def reach(self, plan: object) -> bool:
+        return False
 
 
 def episodes(search: SearchModel, name: str, seeds: range) -> list[Episode]:
@@ -96,9 +99,11 @@ def random_belief(search: SearchModel, seed: int, sparsity: float) -> np.ndarray
 
 # Correct-declaration rates measured over 200 seeded episodes: seed-box greedy 0.97, coarse-to-fine 0.94,
 # raster 0.78, index 0.75 (the index rule and the raster take many zoom-1 looks, and every look risks a
-# 2 % false alarm that the zoom1-positive rule takes for the object); the small table 0.95-0.97.
-MINIMUM_CORRECT = {"seed-box": {"greedy": 0.85, "coarse-to-fine": 0.8, "raster": 0.6, "index": 0.55},
-                   "small": {"greedy": 0.8, "coarse-to-fine": 0.8, "raster": 0.8, "index": 0.8}}
+# 2 % false alarm that the zoom1-positive rule takes for the object), flow-sweep 0.92; the small table
+# 0.95-0.97.
+MINIMUM_CORRECT = {"seed-box": {"greedy": 0.85, "coarse-to-fine": 0.8, "raster": 0.6, "index": 0.55,
+                                "flow-sweep": 0.8},
+                   "small": {"greedy": 0.8, "coarse-to-fine": 0.8, "raster": 0.8, "index": 0.8, "flow-sweep": 0.8}}
 
 
 @pytest.mark.parametrize("scenario", ["seed-box", "small"])
@@ -365,7 +370,7 @@ def test_coarse_to_fine_climbs_back_when_negative_looks_drain_a_view(seed_box: S
         belief = seed_box.update(belief, v, NOT_SEEN)
     assert zooms[0] == 2 and 3 in zooms
     # the level rule: work at the coarsest level whose best view is below ``confident``
-    mass = planner._meets @ belief
+    mass = planner.mass_in_view(belief, HOME)
     k = planner.level_index(mass)
     assert all(mass[vp.level == planner.levels[j]].max() >= planner.confident for j in range(k))
     assert k == len(planner.levels) - 1 or mass[vp.level == planner.levels[k]].max() < planner.confident

@@ -17,7 +17,8 @@ from armsearch.search.scenario import scenario_from_dict
 
 runner = CliRunner()
 SEARCH = SearchModel.from_scenario(default_scenario())
-MODEL_KEYS = {"localized", "declared", "truth", "correct", "snapshots", "travel_m", "seconds", "stopped_by", "faults"}
+MODEL_KEYS = {"localized", "declared", "truth", "correct", "snapshots", "travel_m", "seconds", "stopped_by", "faults",
+              "robot_seconds", "localize_seconds", "gone", "intercepted", "success", "final_truth", "reach"}
 
 
 def last_json(output: str) -> dict:

@@ -12,13 +12,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from armsearch.evaluation.episode import Fault, SnapshotSkipped, run_episode
+from armsearch.evaluation.episode import Fault, Reading, SnapshotSkipped, run_episode
 from armsearch.planners import make_planner
 from armsearch.planners.base import Decision
 from armsearch.robot.executive import (
     RobotSensor,
     image_problem,
-    reach_target,
     restrict_to_reachable,
     run_robot_search,
     save_robot_gif,
@@ -37,6 +36,7 @@ from armsearch.robot.interfaces import (
 )
 from armsearch.robot.runlog import RunLog
 from armsearch.search.detection import NOT_SEEN, SEEN
+from armsearch.search.interception import ReachPlan, touches
 from armsearch.search.scenario import default_scenario
 from armsearch.search.structured import SearchModel
 
@@ -184,14 +184,17 @@ class ScriptedSensor:
         self.truth, self.skips, self.calls = truth, list(skips), 0
         self.answers: list[tuple[int, int]] = []
 
-    def observe(self, viewpoint: int) -> int:
+    def observe(self, viewpoint: int, now_s: float = 0.0) -> Reading:
         skip = self.skips[self.calls] if self.calls < len(self.skips) else False
         self.calls += 1
         if skip:
             raise SnapshotSkipped(f"scripted skip {self.calls}", kind="camera")
         seen = bool(SEARCH.seen_excess[[viewpoint], :].toarray()[0, self.truth] > 0.5)
         self.answers.append((viewpoint, SEEN if seen else NOT_SEEN))
-        return self.answers[-1][1]
+        return Reading(self.answers[-1][1], now_s + 1.0, now_s + 1.5)
+
+    def reach(self, plan: ReachPlan) -> bool:
+        return touches(SEARCH, self.truth, plan.target_m)
 
 
 @settings(max_examples=25, deadline=None)
@@ -406,28 +409,6 @@ def test_a_planner_instance_cannot_plan_on_removed_viewpoints() -> None:
     world = FakeWorld(reachable=keep)
     with pytest.warns(UserWarning), pytest.raises(RobotError, match="factory"):
         run_robot_search(SEARCH, CountingPlanner(SEARCH), world, FakeDetector(world), seed=0)
-
-
-def test_reach_target_is_the_centre_of_the_likeliest_covering_placement() -> None:
-    frame = TableFrame.centred_at(SEARCH, (0.5, 0.0), 0.02)
-    horizontal = next(p for p in range(SEARCH.placements.n_placements)
-                      if tuple(np.diff(sorted(SEARCH.placements.blocks_of(p)))) == (1,))
-    blocks = SEARCH.placements.blocks_of(horizontal)
-    belief = np.zeros(SEARCH.n_hypotheses)
-    belief[horizontal] = 1.0
-    target = reach_target(SEARCH, frame, belief, int(blocks[0]))
-    expected = (frame.block_centre_world(int(blocks[0])) + frame.block_centre_world(int(blocks[1]))) / 2.0
-    assert target == pytest.approx(tuple(expected))
-    assert target[2] == pytest.approx(0.02)  # on the table top: the push goes down until contact
-    other = int(next(p for p in SEARCH.placements.covering(int(blocks[0])) if p != horizontal))
-    belief[other] = 1.0  # two placements equally likely: push at the declared block's centre, on the box either way
-    assert reach_target(SEARCH, frame, belief / 2.0, int(blocks[0])) == pytest.approx(
-        tuple(frame.block_centre_world(int(blocks[0]))))
-    belief[other] = 0.05  # one placement holds >= 90 % of the covering belief: its centre
-    assert reach_target(SEARCH, frame, belief, int(blocks[0])) == pytest.approx(tuple(expected))
-    nothing = np.zeros(SEARCH.n_hypotheses)
-    nothing[SEARCH.absent_index] = 1.0  # no covering placement is possible: the block's own centre
-    assert reach_target(SEARCH, frame, nothing, 5) == pytest.approx(tuple(frame.block_centre_world(5)))
 
 
 def test_image_problem_names_empty_black_and_misshapen_pictures() -> None:

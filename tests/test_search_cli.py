@@ -57,8 +57,9 @@ def test_plan_writes_a_policy_that_run_uses(tmp_path: Path) -> None:
             for _ in range(2)]
     first = runs[0]
     assert set(first) >= {"localized", "declared", "truth", "correct", "snapshots", "travel_m", "seconds"}
-    assert {k: v for k, v in first.items() if k != "seconds"} == {k: v for k, v in runs[1].items()
-                                                                  if k != "seconds"}
+    clock = {"seconds", "robot_seconds", "localize_seconds", "reach"}  # they charge measured decision times
+    assert {k: v for k, v in first.items() if k not in clock} == {k: v for k, v in runs[1].items()
+                                                                  if k not in clock}
     assert 1 <= first["snapshots"] <= 40
     assert first["declared"] == "absent" or len(first["declared"]) == 2
 

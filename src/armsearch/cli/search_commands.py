@@ -20,8 +20,9 @@ if TYPE_CHECKING:
     from armsearch.search.planning import ScenarioPolicy
     from armsearch.search.structured import SearchModel
 
-ScenarioArgument = Annotated[Path | None, typer.Argument(
-    help="A scenario TOML file; omitted: the built-in seed-box scenario.", show_default=False)]
+ScenarioArgument = Annotated[str | None, typer.Argument(
+    help="A scenario TOML file or a built-in scenario name (`armsearch scenarios` lists them); omitted: the "
+         "built-in seed-box scenario.", show_default=False)]
 FormulationOption = Annotated[str, typer.Option(
     help="auto (camera in the action when motion is free, else in the state), camera-in-action or "
          "camera-in-state.")]
@@ -29,12 +30,30 @@ FormulationOption = Annotated[str, typer.Option(
 BACKENDS = ("model", "pybullet")
 
 
-def load_search(path: Path | None) -> SearchModel:
-    from armsearch.search.scenario import default_scenario, load_scenario
+def load_search(scenario: str | Path | None) -> SearchModel:
+    """The search model of a scenario file or built-in name (None: the default scenario)."""
+    from armsearch.search.scenario import scenario_by_name_or_path
     from armsearch.search.structured import SearchModel
 
-    scenario = default_scenario() if path is None else load_scenario(path)
-    return SearchModel.from_scenario(scenario)
+    return SearchModel.from_scenario(scenario_by_name_or_path(scenario))
+
+
+@app.command()
+@user_errors
+def scenarios(as_json: JsonOption = False) -> None:
+    """The built-in scenarios, one line each (give the name to any command that takes a scenario)."""
+    from armsearch.search.scenario import BUILTIN_SCENARIOS, builtin_scenario
+
+    rows = []
+    for name in BUILTIN_SCENARIOS:
+        scenario = builtin_scenario(name)
+        moving = "static" if scenario.motion.kind == "static" else f"drift along {scenario.motion.axis}"
+        size = f"{scenario.lattice.rows}x{scenario.lattice.cols}"
+        description = scenario.description or "the seed paper's 2:1 box on a table (section 3-4)"
+        rows.append({"name": name, "lattice": size, "motion": moving, "description": description})
+        out.print(f"[bold]{name:<16}[/] {size:>5}  {moving:<15} {escape(description)}", soft_wrap=True)
+    if as_json:
+        print_json({"scenarios": rows})
 
 
 def _check_formulation(value: str) -> Any:
@@ -152,9 +171,13 @@ def export(
                     "actions": model.n_actions, "observations": model.n_observations})
 
 
+STEP_HEADER = "step  block  zoom  obs  max b  entropy  travel m  robot s"
+
+
 def _print_step(step: Step) -> None:
     out.print(f"{step.index:4d}  r{step.block[0]}c{step.block[1]:<3d} {step.zoom:4d}  {step.observation}  "
-              f"{step.max_belief:6.3f}  {step.entropy_bits:6.2f}  {step.travel_m:6.3f}", soft_wrap=True)
+              f"{step.max_belief:6.3f}  {step.entropy_bits:6.2f}  {step.travel_m:6.3f}  {step.picture_s:7.2f}",
+              soft_wrap=True)
 
 
 def check_planner_name(planner_name: str) -> None:
@@ -190,7 +213,7 @@ def _run_search(search: SearchModel, planner_name: str, policy_file: Path | None
     rng = np.random.default_rng(seed)
     truth = sample_truth(search, rng)
     out.print(f"[bold]search[/] {escape(search.name)}, planner {planner_name}, seed {seed}")
-    out.print("step  block  zoom  obs  max b  entropy  travel m", soft_wrap=True)
+    out.print(STEP_HEADER, soft_wrap=True)
     return run_episode(search, planner, ModelSensor(search, truth, rng), truth,
                        max_snapshots=max_snapshots, on_step=_print_step)
 
@@ -200,7 +223,18 @@ def _report(search: SearchModel, episode: Episode) -> dict[str, Any]:
     verdict = "[green]correct[/]" if episode.correct else "[red]wrong[/]"
     out.print(f"declared {escape(str(summary['declared']))} ({verdict}; truth {escape(str(summary['truth']))}) after "
               f"{episode.snapshots} "
-              f"snapshots, {episode.travel_m:.3f} m of camera travel, stopped by the {episode.stopped_by}")
+              f"snapshots, {episode.travel_m:.3f} m of camera travel, {episode.localize_seconds:.2f} s of robot time, "
+              f"stopped by the {episode.stopped_by}", soft_wrap=True)
+    if not search.is_static:
+        if episode.gone:
+            outcome = "[red]the object left the workspace first[/]"
+        elif episode.intercepted:
+            outcome = f"[green]pushed[/] at {episode.robot_seconds:.2f} s"
+        elif episode.reach is not None:
+            outcome = f"[red]the push missed[/] at {episode.robot_seconds:.2f} s"
+        else:
+            outcome = "no push"
+        out.print(f"outcome: {outcome} (object now {escape(str(summary['final_truth']))})", soft_wrap=True)
     return summary
 
 
@@ -264,9 +298,15 @@ def _figures(search: SearchModel, episode: Episode, png: Path | None, gif: Path 
         out.print(escape(f"animation: {save_search_gif(search, episode, gif)}"))
 
 
+#: The planner the demo runs on a scenario whose offline policy would be too large to solve in seconds.
+DEMO_ONLINE_PLANNER = "rollout"
+
+
 @app.command()
 @user_errors
 def demo(
+    scenario_name: Annotated[str, typer.Option("--scenario", help="A built-in scenario (`armsearch scenarios`) "
+                                                                  "or a scenario file.")] = "seed-box",
     seed: int = 3,
     time_s: Annotated[float, typer.Option("--time", help="Solver time budget in seconds.")] = 15.0,
     out_dir: Annotated[Path, typer.Option("--out", help="Folder for the PNG and GIFs.")] = Path("out/demo"),
@@ -274,16 +314,23 @@ def demo(
     = True,
     as_json: JsonOption = False,
 ) -> None:
-    """The built-in scenario end to end: describe, solve, search on the model, draw the beliefs; then the same
-    policy drives the simulated arm, which reaches for the box."""
-    search = load_search(None)
+    """A scenario end to end (default: the built-in seed-box): describe, plan, search on the model, draw the
+    beliefs; then the same planner drives the simulated arm, which reaches for the object. A static scenario
+    is solved offline and searched with its policy; a moving one with the rollout planner."""
+    search = load_search(scenario_name)
     out.print(f"[bold]armsearch demo[/] — {escape(search.summary())}")
     for note in search.notes:
         out.print(f"[dim]note: {escape(note)}[/]")
     out_dir.mkdir(parents=True, exist_ok=True)
-    policy_file = out_dir / "policy.npz"
-    solve_policy(search, "sarsop", time_s, 1e-3, "auto").save(policy_file)
-    episode = _run_search(search, "policy", policy_file, seed, time_s, "auto", None)
+    policy_file: Path | None = None
+    planner_name = DEMO_ONLINE_PLANNER
+    if search.is_static:
+        policy_file, planner_name = out_dir / "policy.npz", "policy"
+        solve_policy(search, "sarsop", time_s, 1e-3, "auto").save(policy_file)
+    else:
+        out.print(f"[dim]the object moves: searching with the {planner_name} planner (online, on the drift "
+                  "model)[/]")
+    episode = _run_search(search, planner_name, policy_file, seed, time_s, "auto", None)
     summary = _report(search, episode)
     _figures(search, episode, out_dir / "search.png", out_dir / "search.gif")
     (out_dir / "episode.json").write_text(json.dumps(summary, indent=2))
@@ -292,9 +339,10 @@ def demo(
         from armsearch.cli.robot_commands import DEFAULT_PIXELS, run_pybullet
 
         out.print("")
-        arm_summary = run_pybullet(search, planner_name="policy", policy_file=policy_file, seed=seed, time_s=time_s,
-                                   formulation="auto", max_snapshots=None, png=None, gif=out_dir / "arm.gif",
-                                   log_path=None, images=None, pixels=DEFAULT_PIXELS, as_json=False)
+        arm_summary = run_pybullet(search, planner_name=planner_name, policy_file=policy_file, seed=seed,
+                                   time_s=time_s, formulation="auto", max_snapshots=None, png=None,
+                                   gif=out_dir / "arm.gif", log_path=None, images=None, pixels=DEFAULT_PIXELS,
+                                   as_json=False)
         (out_dir / "arm.json").write_text(json.dumps(arm_summary, indent=2))
         result["arm"] = arm_summary | {"gif": str(out_dir / "arm.gif")}
     if as_json:

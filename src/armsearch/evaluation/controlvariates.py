@@ -51,12 +51,17 @@ def _features(search: SearchModel, belief: np.ndarray, viewpoint: int, observati
     return np.array([1.0, h, h * h])
 
 
-def episode_luck(search: SearchModel, prior: np.ndarray, steps: Sequence[tuple[int, int]]) -> tuple[float, ...]:
+def episode_luck(search: SearchModel, prior: np.ndarray, steps: Sequence[tuple[int, int] | tuple[int, int, float]]
+                 ) -> tuple[float, ...]:
     """L_phi of the module docstring for one episode: ``steps`` are its (viewpoint, observation) pairs
-    in order, observations as :data:`~armsearch.search.detection.SEEN` / ``NOT_SEEN``."""
+    in order, observations as :data:`~armsearch.search.detection.SEEN` / ``NOT_SEEN``, each with the
+    seconds the object drifted since the previous picture (a third entry; needed when it moves)."""
     belief = np.asarray(prior, dtype=float)
     luck = np.zeros(len(FEATURES))
-    for viewpoint, observation in steps:
+    for step in steps:
+        viewpoint, observation = int(step[0]), int(step[1])
+        if len(step) > 2:
+            belief = search.predict(belief, float(step[2]))  # type: ignore[misc]
         seen = search.likelihood(viewpoint, SEEN)
         joint = {SEEN: belief * seen, NOT_SEEN: belief * (1.0 - seen)}
         expected = np.zeros(len(FEATURES))

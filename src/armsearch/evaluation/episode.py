@@ -1,8 +1,17 @@
-"""One search episode: plan, snapshot, observe, update the belief, stop, declare.
+"""One search episode: plan, snapshot, observe, predict and update the belief, stop, declare, reach.
 
 The loop is the same whatever produces the observations: :class:`ModelSensor` samples them from
-the scenario's own detection model (the ``model`` backend); the robot layer plugs in a rendered
-camera and a detector through the same :class:`Sensor` protocol.
+the scenario's own detection model (the ``model`` backend), moving its true hypothesis with the
+scenario's motion between pictures; the robot layer plugs in a rendered camera and a detector
+through the same :class:`Sensor` protocol.
+
+Robot time. The loop keeps the robot clock: each decision is charged its measured (or the
+scenario's fixed) seconds, then the sensor reports when it took the picture and when the detection
+was done (:class:`Reading`). The belief is the belief at the time of the last picture; before the
+next correction it is predicted over the interval between the two pictures
+(:meth:`SearchModel.predict`, the identity for a static object). After a block is declared the
+loop asks the sensor to push it (:func:`armsearch.search.interception.plan_reach`): a moving object
+must be met where it will be.
 
 A sensor that cannot take a snapshot (the arm did not get there, no usable picture, the detector
 failed) raises :class:`SnapshotSkipped` after its own retries: the loop records a :class:`Fault`,
@@ -24,7 +33,8 @@ import numpy as np
 from armsearch.planners.base import Planner
 from armsearch.pomdp.belief import entropy
 from armsearch.pomdp.errors import ArmsearchError
-from armsearch.search.detection import OBSERVATIONS, SEEN
+from armsearch.search.detection import NOT_SEEN, OBSERVATIONS, SEEN
+from armsearch.search.interception import ReachPlan, plan_reach, success_probability, touches
 from armsearch.search.stopping import (
     Declaration,
     best_declaration,
@@ -40,13 +50,16 @@ StopReason = Literal["rule", "planner", "budget"]
 
 class SnapshotSkipped(ArmsearchError):  # noqa: N818 (an outcome, not an error of the loop)
     """The sensor gave up on a snapshot (after its own retries); ``reason`` says why, ``kind`` what failed
-    (e.g. ``arm``, ``camera``, ``detector``), ``reached`` whether the camera is at the viewpoint anyway."""
+    (e.g. ``arm``, ``camera``, ``detector``), ``reached`` whether the camera is at the viewpoint anyway,
+    ``at_s`` the robot clock when it gave up (None: no time passed)."""
 
-    def __init__(self, reason: str, *, kind: str = "sensor", reached: bool = False) -> None:
+    def __init__(self, reason: str, *, kind: str = "sensor", reached: bool = False, at_s: float | None = None
+                 ) -> None:
         super().__init__(reason)
         self.reason = reason
         self.kind = kind
         self.reached = reached
+        self.at_s = at_s
 
 
 class Fault(NamedTuple):
@@ -58,23 +71,67 @@ class Fault(NamedTuple):
     kind: str = "sensor"
 
 
-class Sensor(Protocol):
-    """Takes the snapshot of a viewpoint and says whether the object was seen (0 = O1) or not (1 = O2)."""
+class Reading(NamedTuple):
+    """A snapshot's verdict (:data:`SEEN` = O1 or ``NOT_SEEN`` = O2), the robot clock when the picture was
+    taken and when its detection was done."""
 
-    def observe(self, viewpoint: int) -> int: ...
+    observation: int
+    picture_s: float
+    done_s: float
+
+
+class Sensor(Protocol):
+    """Takes snapshots and pushes the object: the model's sampler, or a robot."""
+
+    def observe(self, viewpoint: int, now_s: float) -> Reading:
+        """Move to ``viewpoint`` starting at robot time ``now_s``, take the picture and detect."""
+        ...
+
+    def reach(self, plan: ReachPlan) -> bool:
+        """Push at ``plan.target_m`` at ``plan.contact_s``; whether the object was touched."""
+        ...
 
 
 class ModelSensor:
-    """Observations sampled from the scenario's detection model for a fixed true hypothesis."""
+    """Observations sampled from the scenario's detection model, the truth moved by its motion model.
+
+    The camera moves at the scenario's timing; between two pictures the true hypothesis takes one
+    step of :meth:`Motion.sample <armsearch.search.motion.Motion.sample>` (the planner's own model).
+    A static truth draws one uniform per snapshot from ``rng``; a drifting one draws its motion first.
+    """
 
     def __init__(self, search: SearchModel, truth: int, rng: np.random.Generator) -> None:
         self.search = search
         self.truth = truth
         self.rng = rng
+        self.pose = HOME
+        self.picture_s = 0.0
 
-    def observe(self, viewpoint: int) -> int:
-        p_seen = float(self.search.likelihood(viewpoint, SEEN)[self.truth])
-        return SEEN if self.rng.random() < p_seen else 1 - SEEN
+    def _motion_uniform(self) -> float:
+        return float(self.rng.random())
+
+    def _seen_uniform(self, viewpoint: int) -> float:
+        return float(self.rng.random())
+
+    def drift(self, until_s: float) -> None:
+        """Move the truth from the last picture to ``until_s`` (one step of the motion model)."""
+        if not self.search.is_static:
+            self.truth = self.search.motion.sample(self.truth, max(until_s - self.picture_s, 0.0),
+                                                   self._motion_uniform())
+        self.picture_s = until_s
+
+    def observe(self, viewpoint: int, now_s: float) -> Reading:
+        search, timing = self.search, self.search.timing
+        picture = now_s + timing.travel_s(search.travel_m(self.pose, viewpoint)) + timing.settle_s
+        self.drift(picture)
+        self.pose = viewpoint
+        p_seen = float(search.likelihood(viewpoint, SEEN)[self.truth])
+        observation = SEEN if self._seen_uniform(viewpoint) < p_seen else NOT_SEEN
+        return Reading(observation, picture, picture + timing.lag_s)
+
+    def reach(self, plan: ReachPlan) -> bool:
+        self.drift(plan.contact_s)
+        return touches(self.search, self.truth, plan.target_m)
 
 
 @dataclass(frozen=True)
@@ -93,6 +150,8 @@ class Step:
     plan_seconds: float
     belief: np.ndarray = field(repr=False)
     attempt: int = 0  # 1-based attempt number (snapshots and skipped attempts); 0 = not recorded
+    picture_s: float = 0.0  # robot clock at the picture
+    interval_s: float = 0.0  # seconds since the previous picture (the start): what the belief drifted over
 
 
 @dataclass
@@ -107,6 +166,25 @@ class Episode:
     correct: bool
     seconds: float
     faults: list[Fault] = field(default_factory=list)
+    #: robot clock when the search ended (the declaration) and at the end of the run (the push, if any)
+    localize_seconds: float = 0.0
+    robot_seconds: float = 0.0
+    #: the true hypothesis at the last picture, or at the push when there was one
+    final_truth: int | None = None
+    #: whether the push touched the object (None: no push, e.g. absent declared, or a static object's
+    #: budget hit; a moving object's block declared at the budget was not pushed, so not caught: False)
+    intercepted: bool | None = None
+    reach: ReachPlan | None = None
+    gone_index: int | None = None
+    #: P(success | everything observed), the Rao-Blackwellized success (see ``evaluation.metrics``)
+    success_probability: float = 0.0
+    #: a declared block was right and its push met the object; or nothing was there to push (absent)
+    success: bool = False
+
+    @property
+    def gone(self) -> bool:
+        """The object left the workspace before the search ended or before the push met it."""
+        return self.gone_index is not None and self.final_truth == self.gone_index
 
     @property
     def snapshots(self) -> int:
@@ -128,10 +206,15 @@ class Episode:
 
     def summary(self, search: SearchModel) -> dict[str, Any]:
         """The JSON result of ``armsearch run``."""
+        final = self.truth if self.final_truth is None else self.final_truth
         return {"localized": self.localized, "declared": self.declaration.as_json(),
                 "truth": truth_json(search, self.truth), "correct": self.correct, "snapshots": self.snapshots,
                 "travel_m": round(self.travel_m, 6), "seconds": round(self.seconds, 6),
-                "stopped_by": self.stopped_by, "faults": len(self.faults)}
+                "stopped_by": self.stopped_by, "faults": len(self.faults),
+                "robot_seconds": round(self.robot_seconds, 6), "localize_seconds": round(self.localize_seconds, 6),
+                "gone": self.gone, "intercepted": self.intercepted, "success": self.success,
+                "final_truth": truth_json(search, final),
+                "reach": None if self.reach is None else self.reach.as_json()}
 
 
 def sample_truth(search: SearchModel, rng: np.random.Generator) -> int:
@@ -142,7 +225,7 @@ def sample_truth(search: SearchModel, rng: np.random.Generator) -> int:
 def run_episode(search: SearchModel, planner: Planner, sensor: Sensor, truth: int, *,
                 max_snapshots: int | None = None, on_step: Callable[[Step], None] | None = None,
                 on_fault: Callable[[Fault], None] | None = None) -> Episode:
-    """Search until the stop rule, the planner or the snapshot budget ends it.
+    """Search until the stop rule, the planner or the snapshot budget ends it, then push a declared block.
 
     ``max_snapshots`` (default: the scenario's ``stop.max_snapshots``) bounds the attempts, snapshots
     plus skipped ones; ``on_step`` sees every snapshot, ``on_fault`` every :class:`SnapshotSkipped`.
@@ -152,6 +235,7 @@ def run_episode(search: SearchModel, planner: Planner, sensor: Sensor, truth: in
     started = time.perf_counter()
     planner.reset()
     belief, pose = search.prior.copy(), HOME
+    clock = picture_s = 0.0  # robot time now, and of the belief (the last picture)
     steps: list[Step] = []
     faults: list[Fault] = []
     declaration: Declaration | None = None
@@ -160,6 +244,7 @@ def run_episode(search: SearchModel, planner: Planner, sensor: Sensor, truth: in
         plan_started = time.perf_counter()
         decision = planner.plan(belief, pose)
         plan_seconds = time.perf_counter() - plan_started
+        clock += search.timing.decision_charge(plan_seconds)
         if decision.is_final:
             stopped_by = "planner"
             declaration = (best_declaration(search, belief) if decision.declaration is None
@@ -167,30 +252,59 @@ def run_episode(search: SearchModel, planner: Planner, sensor: Sensor, truth: in
             break
         viewpoint = int(decision.viewpoint)
         try:
-            observation = sensor.observe(viewpoint)
+            reading = sensor.observe(viewpoint, clock)
         except SnapshotSkipped as skipped:
             fault = Fault(len(steps) + len(faults) + 1, viewpoint, skipped.reason, skipped.kind)
             faults.append(fault)
+            if skipped.at_s is not None:
+                clock = max(clock, float(skipped.at_s))
             if skipped.reached:
                 pose = viewpoint
             if on_fault is not None:
                 on_fault(fault)
             continue
-        belief = search.update(belief, viewpoint, observation)
+        interval = reading.picture_s - picture_s
+        belief = search.update(search.predict(belief, interval), viewpoint, reading.observation)
+        picture_s, clock = reading.picture_s, max(clock, reading.done_s)
         step = Step(len(steps) + 1, viewpoint, search.viewpoint_names[viewpoint],
                     search.lattice.row_col(int(search.viewpoints.centre[viewpoint])),
-                    int(search.viewpoints.level[viewpoint]), OBSERVATIONS[observation], float(belief.max()),
+                    int(search.viewpoints.level[viewpoint]), OBSERVATIONS[reading.observation], float(belief.max()),
                     entropy(belief), float(search.travel_m(pose, viewpoint)), plan_seconds, belief,
-                    len(steps) + len(faults) + 1)
+                    len(steps) + len(faults) + 1, picture_s, interval)
         steps.append(step)
         pose = viewpoint
         if on_step is not None:
             on_step(step)
-        declaration = rule_stop(search, belief, viewpoint, observation)
+        declaration = rule_stop(search, belief, viewpoint, reading.observation)
         if declaration is not None:
             stopped_by = "rule"
             break
     if declaration is None:
         declaration = best_declaration(search, belief)
-    return Episode(truth, search.prior.copy(), steps, declaration, stopped_by,
-                   is_correct(search, declaration, truth), time.perf_counter() - started, faults)
+    localized_at = clock
+    judged = int(getattr(sensor, "truth", truth))  # the truth at the last picture, which the belief is about
+    reach, intercepted, target = None, None, declaration.target
+    if isinstance(target, tuple):
+        target = search.lattice.index(*target)
+        if stopped_by != "budget":  # a search cut off by the budget does not push its best guess
+            reach = plan_reach(search, belief, target, search.pose_positions_m[pose + 1], picture_s, clock)
+            intercepted = bool(sensor.reach(reach))
+            clock = max(clock, reach.contact_s)
+        elif not search.is_static:
+            intercepted = False  # a moving object that was not pushed was not caught
+    # a static object is pushed where it was seen: success is the declaration being right
+    if search.is_static:
+        probability = declaration.probability
+    elif intercepted is False and reach is None:
+        probability = 0.0
+    else:
+        probability = success_probability(search, belief, target, reach, picture_s)
+    correct = is_correct(search, declaration, judged)
+    final = int(getattr(sensor, "truth", judged))
+    if isinstance(target, str):  # nothing to push: right when there is nothing (absent or gone, same action)
+        succeeded = judged == search.absent_index
+    else:
+        succeeded = correct and intercepted is not False and final != search.gone_index
+    return Episode(truth, search.prior.copy(), steps, declaration, stopped_by, correct,
+                   time.perf_counter() - started, faults, localized_at, clock, final,
+                   intercepted, reach, search.gone_index, probability, succeeded)

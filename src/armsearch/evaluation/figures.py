@@ -38,8 +38,8 @@ def _draw(ax: Axes, search: SearchModel, belief: np.ndarray, title: str, step: S
           truth: int | None) -> None:
     grid = block_marginals(search, belief).reshape(search.lattice.shape)
     ax.imshow(grid, cmap="magma", vmin=0.0, vmax=max(1e-9, float(grid.max())), interpolation="nearest")
-    if truth is not None and truth != search.absent_index:
-        for block in search.placements.blocks_of(truth):
+    if truth is not None and truth not in (search.absent_index, search.gone_index):
+        for block in search.placements.blocks_of(int(search.motion.placement[truth])):
             r, c = search.lattice.row_col(int(block))
             ax.add_patch(Rectangle((c - 0.5, r - 0.5), 1, 1, fill=False, lw=1.2, ls="--", edgecolor="cyan"))
     if step is not None:
@@ -108,8 +108,8 @@ def save_search_gif(search: SearchModel, episode: Episode, path: str | Path, sec
     ax = axes[-1]
     grid = block_marginals(search, episode.prior).reshape(search.lattice.shape)
     belief_map = ax.imshow(grid, cmap="magma", vmin=0.0, vmax=max(1e-9, float(grid.max())), interpolation="nearest")
-    if episode.truth != search.absent_index:
-        for block in search.placements.blocks_of(episode.truth):
+    if episode.truth not in (search.absent_index, search.gone_index):
+        for block in search.placements.blocks_of(int(search.motion.placement[episode.truth])):
             r, c = search.lattice.row_col(int(block))
             ax.add_patch(Rectangle((c - 0.5, r - 0.5), 1, 1, fill=False, lw=1.2, ls="--", edgecolor="cyan"))
     view = ax.add_patch(Rectangle((0, 0), 1, 1, fill=False, lw=2.5, edgecolor="white", visible=False))

@@ -3,9 +3,15 @@
 One :class:`EpisodeRecord` per (planner, episode). Definitions:
 
 * ``snapshots``: snapshots taken before the search ended; ``travel_m``: camera travel in metres.
-* ``success``: the declaration is right (a declared block is covered by the true placement, a
-  declared "absent" is right iff the object is absent; see ``search.stopping.is_correct``),
-  whatever ended the search, the snapshot budget included (there the best declaration is made).
+* ``robot_seconds``: the robot clock at the end of the run (the push included, when there was one):
+  decisions, camera travel, settling, capture and detection (:mod:`armsearch.search.timing`).
+* ``success``: the declaration is right (a declared block is covered by the true placement at the
+  last picture, a declared "absent" is right iff the object is absent; see
+  ``search.stopping.is_correct``), whatever ended the search, the snapshot budget included (there
+  the best declaration is made), *and* the push on a declared block met the object before it left
+  the workspace (a static object is met exactly when the block is right; a drifting object's block
+  declared at the budget is not pushed). Declaring "absent" or "gone" leaves nothing to push: it
+  succeeds when the object is absent. A drifting object that left first (``gone``) is a failure.
 * ``wrong``: the search was ended by the stop rule or the planner *and* its declaration is wrong: a
   confident mistake. A search cut off by the budget is never counted as wrong, it counts in
   ``hit_budget`` (whether its forced declaration happens to be right or not).
@@ -25,8 +31,10 @@ Two metrics also get *controlled* estimates, of the same expectation with less n
   control variates) regressed out, cross-fitted so that it stays unbiased. They need the records'
   ``luck``, which the common-random-numbers evaluation records; records without it (stored by an older
   version) get none.
-* ``success``: the probability, under the final belief, that the declaration is right
-  (``declared_probability``) instead of whether it was (Rao-Blackwellization: the truth given
+* ``robot_seconds``: the same luck regression as ``snapshots``.
+* ``success``: the probability, under the final belief, that the search succeeds
+  (``success_probability``: the declaration is right and, for a drifting object, the belief moved on
+  to the push touches it) instead of whether it did (Rao-Blackwellization: the truth given
   everything observed is distributed as that belief, so the two have the same expectation, and the
   probability varies far less than a 0/1 outcome).
 """
@@ -45,9 +53,11 @@ from armsearch.pomdp.errors import ArmsearchError
 
 StopReason = Literal["rule", "planner", "budget"]
 #: The per-episode metrics that get means, intervals and paired differences.
-METRICS: tuple[str, ...] = ("snapshots", "travel_m", "success", "wrong", "hit_budget")
+METRICS: tuple[str, ...] = ("snapshots", "travel_m", "success", "wrong", "hit_budget", "robot_seconds", "gone")
 #: The metrics that also get controlled estimates (luck removed).
-CONTROLLED_METRICS: tuple[str, ...] = ("snapshots", "success")
+CONTROLLED_METRICS: tuple[str, ...] = ("snapshots", "success", "robot_seconds")
+#: The metrics whose controlled estimates regress out the luck.
+LUCK_METRICS: tuple[str, ...] = ("snapshots", "robot_seconds")
 CONFIDENCE = 0.95
 
 
@@ -76,6 +86,16 @@ class EpisodeRecord:
     #: the episode's luck, one sum of martingale differences per control-variate feature
     #: (:data:`armsearch.evaluation.controlvariates.FEATURES`); empty when not recorded
     luck: tuple[float, ...] = ()
+    #: robot clock at the end of the run and at the declaration (nan: not recorded)
+    robot_seconds: float = math.nan
+    localize_seconds: float = math.nan
+    #: the object left the workspace first; the push touched it (None: no push)
+    gone: bool = False
+    intercepted: bool | None = None
+    #: P(success | everything observed); None: not recorded (then the declaration's probability)
+    success_probability: float | None = None
+    #: the search succeeded (:class:`~armsearch.evaluation.episode.Episode`); None: not recorded (then correct)
+    succeeded: bool | None = None
 
     @property
     def wrong(self) -> bool:
@@ -88,7 +108,12 @@ class EpisodeRecord:
 
     @property
     def success(self) -> bool:
-        return self.correct
+        return self.correct if self.succeeded is None else self.succeeded
+
+    @property
+    def success_estimate(self) -> float:
+        """The Rao-Blackwellized success: :attr:`success_probability`, or the declaration's probability."""
+        return self.declared_probability if self.success_probability is None else self.success_probability
 
     @property
     def decisions(self) -> int:
@@ -109,10 +134,11 @@ class EpisodeRecord:
         return float(getattr(self, metric))
 
     def outcome(self) -> tuple[Any, ...]:
-        """Everything but the wall-clock timings: equal for equal seeds, whatever ran the episode."""
+        """Everything but the wall-clock timings (and the robot clock, which charges measured decision
+        times): equal for equal seeds, whatever ran the episode."""
         return (self.planner, self.episode, self.truth, self.truth_name, self.declared,
                 self.declared_probability, self.correct, self.stopped_by, self.snapshots, self.travel_m,
-                self.decisions, self.luck)
+                self.decisions, self.luck, self.gone, self.intercepted, self.success_probability, self.succeeded)
 
 
 @dataclass(frozen=True)
@@ -164,6 +190,8 @@ class PlannerMetrics:
     success: Interval
     wrong: Interval
     hit_budget: Interval
+    robot_seconds: Interval
+    gone: Interval
     budget_hits: int
     wrong_declarations: int
     decisions: int
@@ -215,11 +243,15 @@ def summarize_planner(records: Sequence[EpisodeRecord], confidence: float = CONF
     intervals = {m: t_interval((r.value(m) for r in records), confidence) for m in METRICS}
     controlled = {}
     if _has_luck(records):
-        adjusted = controlled_values(np.array([r.value("snapshots") for r in records]),
-                                     np.array([r.luck for r in records]), np.array([r.episode for r in records]))
-        if adjusted is not None:
-            controlled["snapshots"] = t_interval(adjusted, confidence)
-    controlled["success"] = t_interval((r.declared_probability for r in records), confidence)
+        for metric in LUCK_METRICS:
+            values = np.array([r.value(metric) for r in records])
+            if not np.all(np.isfinite(values)):
+                continue
+            adjusted = controlled_values(values, np.array([r.luck for r in records]),
+                                         np.array([r.episode for r in records]))
+            if adjusted is not None:
+                controlled[metric] = t_interval(adjusted, confidence)
+    controlled["success"] = t_interval((r.success_estimate for r in records), confidence)
     return PlannerMetrics(
         planner=names[0], episodes=len(records), **intervals,
         budget_hits=sum(r.hit_budget for r in records), wrong_declarations=sum(r.wrong for r in records),
@@ -246,18 +278,20 @@ def paired_difference(records: Sequence[EpisodeRecord], planner: str, reference:
 
 def controlled_difference(records: Sequence[EpisodeRecord], planner: str, reference: str, metric: str,
                           confidence: float = CONFIDENCE) -> Interval | None:
-    """:func:`paired_difference` of a controlled estimate (module docstring): snapshots with both planners'
-    luck regressed out (cross-fitted, unbiased; None when a planner's records carry no luck or there are
-    too few episodes to fit), success by the declarations' probabilities."""
+    """:func:`paired_difference` of a controlled estimate (module docstring): snapshots and robot seconds
+    with both planners' luck regressed out (cross-fitted, unbiased; None when a planner's records carry no
+    luck, or no robot times, or there are too few episodes to fit), success by its probabilities."""
     if metric not in CONTROLLED_METRICS:
         raise MetricsError(f"no controlled estimate of {metric!r}; there are: {', '.join(CONTROLLED_METRICS)}")
     a, b = _paired(records, planner, reference)
     episodes = sorted(a)
     if metric == "success":
-        return t_interval((a[e].declared_probability - b[e].declared_probability for e in episodes), confidence)
+        return t_interval((a[e].success_estimate - b[e].success_estimate for e in episodes), confidence)
     if not (_has_luck(a.values()) and _has_luck(b.values())):
         return None
     differences = np.array([a[e].value(metric) - b[e].value(metric) for e in episodes])
+    if not np.all(np.isfinite(differences)):
+        return None
     luck = np.array([a[e].luck + b[e].luck for e in episodes])
     adjusted = controlled_values(differences, luck, np.array(episodes))
     return None if adjusted is None else t_interval(adjusted, confidence)

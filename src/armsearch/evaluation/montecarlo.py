@@ -5,7 +5,8 @@ hypothesis, drawn from the prior with ``default_rng([seed, i, 0])``, for every p
 detector-noise stream: the k-th snapshot (k = 0, 1, ...) at viewpoint ``v`` in episode ``i`` sees
 the object iff ``default_rng([seed, i, 1, v, k]).random() < P(O1 | v, truth)`` (:class:`CRNSensor`).
 Two planners that look at the same viewpoint for the k-th time see the same outcome, so their
-per-episode differences carry no noise of their own.
+per-episode differences carry no noise of their own. A drifting object's j-th move (between
+pictures j - 1 and j, and to the push) uses ``default_rng([seed, i, 3, j]).random()``.
 
 Every record also carries the episode's luck (:func:`~armsearch.evaluation.controlvariates.episode_luck`),
 from which the metrics make controlled estimates: the same expectations with far narrower intervals.
@@ -40,11 +41,11 @@ import numpy as np
 
 from armsearch.evaluation.bounds import information_lower_bound
 from armsearch.evaluation.controlvariates import episode_luck
-from armsearch.evaluation.episode import run_episode, sample_truth
+from armsearch.evaluation.episode import ModelSensor, Reading, run_episode, sample_truth
 from armsearch.evaluation.metrics import CONFIDENCE, EpisodeRecord, PlannerMetrics, summarize
 from armsearch.planners.base import Decision, Planner
 from armsearch.pomdp.errors import ArmsearchError
-from armsearch.search.detection import NOT_SEEN, OBSERVATIONS, SEEN
+from armsearch.search.detection import OBSERVATIONS
 from armsearch.search.scenario import parse_scenario
 from armsearch.search.structured import SearchModel
 
@@ -53,7 +54,7 @@ if TYPE_CHECKING:
     from armsearch.search.planning import ScenarioPolicy
 
 #: Stream tags of the common random numbers: [seed, episode, TAG, ...].
-TRUTH_STREAM, SENSOR_STREAM, PLANNER_STREAM = 0, 1, 2
+TRUTH_STREAM, SENSOR_STREAM, PLANNER_STREAM, MOTION_STREAM = 0, 1, 2, 3
 ProgressCallback = Callable[[int, int], None]
 
 
@@ -74,32 +75,36 @@ def crn_uniform(seed: int, episode: int, viewpoint: int, look: int) -> float:
     return float(np.random.default_rng([seed, episode, SENSOR_STREAM, viewpoint, look]).random())
 
 
-class CRNSensor:
-    """The :class:`~armsearch.evaluation.episode.Sensor` of common random numbers: the k-th look at
-    viewpoint v sees the object iff ``default_rng([seed, episode, 1, v, k]).random() < P(O1 | v, truth)``.
-
-    P(O1 | v, truth) comes from one column of the sparse likelihood excess, computed once per sensor
-    (O(V)); each look then costs one seeded draw (about 20 microseconds).
-    """
+class CRNSensor(ModelSensor):
+    """The :class:`~armsearch.evaluation.episode.ModelSensor` of common random numbers: the k-th look at
+    viewpoint v sees the object iff ``default_rng([seed, episode, 1, v, k]).random() < P(O1 | v, truth)``;
+    the j-th move of a drifting truth uses ``default_rng([seed, episode, 3, j])`` (each draw is one
+    seeded generator, about 20 microseconds)."""
 
     def __init__(self, search: SearchModel, truth: int, seed: int, episode: int) -> None:
         if not 0 <= truth < search.n_hypotheses:
             raise EvaluationError(f"truth {truth} is not a hypothesis index (0..{search.n_hypotheses - 1})")
-        self.search = search
-        self.truth = int(truth)
+        super().__init__(search, int(truth), np.random.default_rng([seed, episode, SENSOR_STREAM]))
         self.seed = int(seed)
         self.episode = int(episode)
-        column = search.seen_excess[:, [self.truth]].toarray().ravel()
-        self.p_seen = search.detection.false_alarm + column  # (V,)
         self.looks = np.zeros(search.n_viewpoints, dtype=np.int64)
+        self.moves = 0
 
-    def observe(self, viewpoint: int) -> int:
+    def _motion_uniform(self) -> float:
+        j = self.moves
+        self.moves += 1
+        return float(np.random.default_rng([self.seed, self.episode, MOTION_STREAM, j]).random())
+
+    def _seen_uniform(self, viewpoint: int) -> float:
+        k = int(self.looks[viewpoint])
+        self.looks[viewpoint] = k + 1
+        return crn_uniform(self.seed, self.episode, viewpoint, k)
+
+    def observe(self, viewpoint: int, now_s: float = 0.0) -> Reading:
         v = int(viewpoint)
         if not 0 <= v < self.search.n_viewpoints:
             raise EvaluationError(f"viewpoint index {v} is out of range 0..{self.search.n_viewpoints - 1}")
-        k = int(self.looks[v])
-        self.looks[v] = k + 1
-        return SEEN if crn_uniform(self.seed, self.episode, v, k) < self.p_seen[v] else NOT_SEEN
+        return super().observe(v, now_s)
 
 
 # ---------------------------------------------------------------------------- planner specs
@@ -257,8 +262,10 @@ def run_crn_episode(search: SearchModel, name: str, planner: Planner, seed: int,
         correct=bool(result.correct), stopped_by=result.stopped_by, snapshots=result.snapshots,
         travel_m=result.travel_m, decision_ms=tuple(1000.0 * s for s in timed.seconds),
         seconds=result.seconds,
-        luck=episode_luck(search, result.prior, [(s.viewpoint, OBSERVATIONS.index(s.observation))
-                                                 for s in result.steps]))
+        luck=episode_luck(search, result.prior, [(s.viewpoint, OBSERVATIONS.index(s.observation), s.interval_s)
+                                                 for s in result.steps]),
+        robot_seconds=result.robot_seconds, localize_seconds=result.localize_seconds, gone=result.gone,
+        intercepted=result.intercepted, success_probability=result.success_probability, succeeded=result.success)
 
 
 def run_episodes(search: SearchModel, planners: Sequence[tuple[str, Planner]], seed: int,

@@ -6,14 +6,18 @@ Tables::
          bound_confidence, max_snapshots)
     episodes(run_id, planner, episode, truth, truth_name, declared, declared_probability, correct, wrong,
              snapshots, travel_m, hit_budget, stopped_by, decisions, decision_ms_median, decision_ms_p95,
-             decision_ms, seconds, luck)
+             decision_ms, seconds, luck, robot_seconds, localize_seconds, gone, intercepted,
+             success_probability, success)
 
 ``planners`` is the JSON list of the planner specs' descriptions; ``decision_ms`` is the JSON list
 of every decision's time (the per-episode median and p95 are kept alongside for SQL queries; the
 per-planner pooled statistics need the full lists). ``bound_confidence`` is the success probability
 the lower bound was computed at; ``max_snapshots`` the budget override (NULL: the scenario's).
-``luck`` is the JSON list of the episode's control-variate sums (NULL: not recorded). A file of
-schema version 1 (before ``luck``) gets the column when opened; its old rows keep NULL.
+``luck`` is the JSON list of the episode's control-variate sums (NULL: not recorded). The robot
+clock (``robot_seconds``, ``localize_seconds``), ``gone``, ``intercepted`` (NULL: no push),
+``success_probability`` and ``success`` (NULL: read as ``correct``) came with schema 3. A file of an
+older schema (1: before ``luck``; 2: before the robot clock) gets the missing columns when opened; its
+old rows keep NULL there.
 ``wrong`` and ``hit_budget`` follow :mod:`armsearch.evaluation.metrics`. A later run adds rows and
 never touches earlier ones; rows of an interrupted run stay (its ``runs.episodes`` is what was
 asked, :attr:`RunInfo.stored` what arrived).
@@ -36,7 +40,11 @@ from armsearch.pomdp.errors import ArmsearchError
 if TYPE_CHECKING:
     from armsearch.evaluation.montecarlo import EvaluationResult
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
+#: Columns added after schema version 1, by the version that added them.
+_ADDED_COLUMNS = {2: (("luck", "TEXT"),),
+                  3: (("robot_seconds", "REAL"), ("localize_seconds", "REAL"), ("gone", "INTEGER"),
+                      ("intercepted", "INTEGER"), ("success_probability", "REAL"), ("success", "INTEGER"))}
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS runs (
     run_id INTEGER PRIMARY KEY AUTOINCREMENT,
@@ -70,12 +78,19 @@ CREATE TABLE IF NOT EXISTS episodes (
     decision_ms TEXT NOT NULL,
     seconds REAL NOT NULL,
     luck TEXT,
+    robot_seconds REAL,
+    localize_seconds REAL,
+    gone INTEGER,
+    intercepted INTEGER,
+    success_probability REAL,
+    success INTEGER,
     PRIMARY KEY (run_id, planner, episode)
 );
 """
 _EPISODE_COLUMNS = ("run_id", "planner", "episode", "truth", "truth_name", "declared", "declared_probability",
                     "correct", "wrong", "snapshots", "travel_m", "hit_budget", "stopped_by", "decisions",
-                    "decision_ms_median", "decision_ms_p95", "decision_ms", "seconds", "luck")
+                    "decision_ms_median", "decision_ms_p95", "decision_ms", "seconds", "luck", "robot_seconds",
+                    "localize_seconds", "gone", "intercepted", "success_probability", "success")
 
 
 class StoreError(ArmsearchError):
@@ -112,6 +127,10 @@ def _real(value: float) -> float | None:
     return None if math.isnan(value) else float(value)
 
 
+def _or_nan(value: float | None) -> float:
+    return math.nan if value is None else float(value)
+
+
 class ResultStore:
     """An append-only SQLite file of evaluation runs; usable as a context manager."""
 
@@ -125,13 +144,17 @@ class ResultStore:
         except sqlite3.DatabaseError as exc:
             raise StoreError(f"{self.path}: not an SQLite results file ({exc})") from exc
         known = {"runs", "episodes", "sqlite_sequence"}
-        if tables and (version not in (1, SCHEMA_VERSION) or not tables <= known):
+        if tables and (version not in range(1, SCHEMA_VERSION + 1) or not tables <= known):
             self._db.close()
             raise StoreError(f"{self.path}: an SQLite file that is not an armsearch results store (schema "
                              f"version {version}, tables {sorted(tables)}); use another results file")
         with self._db:
-            if "episodes" in tables and version == 1:
-                self._db.execute("ALTER TABLE episodes ADD COLUMN luck TEXT")
+            if "episodes" in tables:
+                present = {row[1] for row in self._db.execute("PRAGMA table_info(episodes)")}
+                for added in range(version + 1, SCHEMA_VERSION + 1):
+                    for column, kind in _ADDED_COLUMNS[added]:
+                        if column not in present:
+                            self._db.execute(f"ALTER TABLE episodes ADD COLUMN {column} {kind}")
             self._db.executescript(_SCHEMA)
             self._db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
         self._db.execute("PRAGMA foreign_keys = ON")
@@ -163,7 +186,9 @@ class ResultStore:
                  int(r.correct), int(r.wrong), r.snapshots, r.travel_m, int(r.hit_budget), r.stopped_by,
                  r.decisions, _real(r.decision_ms_median), _real(r.decision_ms_p95),
                  json.dumps(list(r.decision_ms)), r.seconds,
-                 json.dumps(list(r.luck), allow_nan=False) if r.luck else None) for r in records]
+                 json.dumps(list(r.luck), allow_nan=False) if r.luck else None, _real(r.robot_seconds),
+                 _real(r.localize_seconds), int(r.gone), None if r.intercepted is None else int(r.intercepted),
+                 r.success_probability, None if r.succeeded is None else int(r.succeeded)) for r in records]
         placeholders = ", ".join("?" * len(_EPISODE_COLUMNS))
         try:
             with self._db:
@@ -204,15 +229,19 @@ class ResultStore:
         """The episode records of a run (optionally of one planner), by planner order then episode."""
         info = self.run(run_id)
         query = ("SELECT planner, episode, truth, truth_name, declared, declared_probability, correct, "
-                 "stopped_by, snapshots, travel_m, decision_ms, seconds, luck FROM episodes WHERE run_id = ?")
+                 "stopped_by, snapshots, travel_m, decision_ms, seconds, luck, robot_seconds, localize_seconds, "
+                 "gone, intercepted, success_probability, success FROM episodes WHERE run_id = ?")
         params: tuple[Any, ...] = (run_id,)
         if planner is not None:
             query += " AND planner = ?"
             params += (planner,)
         records = [EpisodeRecord(p, int(e), int(t), tn, d, float(dp), bool(c), s, int(n), float(tm),
                                  tuple(float(x) for x in json.loads(ms)), float(sec),
-                                 () if luck is None else tuple(float(x) for x in json.loads(luck)))
-                   for p, e, t, tn, d, dp, c, s, n, tm, ms, sec, luck in self._db.execute(query, params)]
+                                 () if luck is None else tuple(float(x) for x in json.loads(luck)),
+                                 _or_nan(rs), _or_nan(ls), bool(g), None if i is None else bool(i),
+                                 None if sp is None else float(sp), None if ok is None else bool(ok))
+                   for p, e, t, tn, d, dp, c, s, n, tm, ms, sec, luck, rs, ls, g, i, sp, ok
+                   in self._db.execute(query, params)]
         order = {name: i for i, name in enumerate(info.planner_names)}
         return sorted(records, key=lambda r: (order.get(r.planner, len(order)), r.planner, r.episode))
 

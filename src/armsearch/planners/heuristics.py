@@ -12,13 +12,18 @@ References:
 
   (h2 the binary entropy, bits). With P(O1 | v, h) = false_alarm + D[v, h] and D sparse, the second
   term is h2(false_alarm) + E @ b with E[v, h] = h2(false_alarm + D[v, h]) - h2(false_alarm) on the
-  nonzeros of D only: two sparse products give IG for every viewpoint at once.
+  nonzeros of D only: two sparse products give IG for every viewpoint at once. For a drifting object
+  b is the belief at the picture, predicted over the interval to each viewpoint: D and E are folded
+  over the drift (:mod:`armsearch.search.folding`) and the products stay two. The unit is the
+  action's cost, or its seconds when the scenario gives a ``[timing]`` table (information per
+  second of robot time).
 * index: Blackwell's index rule for a stationary object and single-cell looks (Blackwell 1962, in
   Matula, "A periodic optimal search", Amer. Math. Monthly 71, 1964; Ross, "Introduction to Stochastic
   Dynamic Programming", 1983, ch. III; Stone, "Theory of Optimal Search", 1975): look next at the cell
   maximizing p_i q_i / c_i. It minimizes the expected cost of detection when only single-cell looks
   exist and there are no false alarms.
-* raster and coarse-to-fine: rule-based sweeps, documented on their classes.
+* raster, coarse-to-fine and flow-sweep: rule-based sweeps, documented on their classes (flow-sweep:
+  the coarse tiles from the downstream end against the flow, the baseline for a moving object).
 
 Stopping. These planners only choose snapshots; the episode loop (``armsearch.evaluation.episode``)
 applies the scenario's stop rule (``zoom1-positive`` or ``confidence``) and the snapshot budget. A
@@ -43,6 +48,7 @@ import scipy.sparse as sp
 
 from armsearch.planners.base import Decision, Planner
 from armsearch.pomdp.errors import ArmsearchError, ModelError
+from armsearch.search.folding import FoldedTable, shared
 from armsearch.search.structured import SearchModel
 
 #: Relative tolerance under which two scores count as tied (ties go to the shorter camera travel).
@@ -71,25 +77,37 @@ def travel_from(search: SearchModel, pose: int, viewpoints: np.ndarray | None = 
 
 
 def snapshot_costs(search: SearchModel, pose: int, viewpoints: np.ndarray | None = None) -> np.ndarray:
-    """snapshot_cost + motion_cost_per_m * travel from ``pose``, for ``viewpoints`` (default: all)."""
+    """snapshot_cost + motion_cost_per_m * travel (+ time_cost_per_s * interval) from ``pose``, for
+    ``viewpoints`` (default: all)."""
     n = search.n_viewpoints if viewpoints is None else len(viewpoints)
+    if search.time_cost_per_s > 0:
+        return search.action_costs(pose, viewpoints)
     if search.motion_cost_per_m == 0:
         return np.full(n, search.snapshot_cost)
     return search.snapshot_cost + search.motion_cost_per_m * travel_from(search, pose, viewpoints)
 
 
-def in_view(search: SearchModel, viewpoints: np.ndarray | None = None) -> sp.csr_array:
-    """M[v, h] = 1 if placement ``h`` has a block in the view of ``viewpoints[v]``; sparse (len, H).
+def per_unit(search: SearchModel, poses: np.ndarray) -> np.ndarray:
+    """What a score is divided by, per row's pose and viewpoint (R, V): the action's seconds when the
+    scenario gives a ``[timing]`` table, else its cost (snapshot, motion and time costs)."""
+    poses = np.atleast_1d(np.asarray(poses))
+    if search.timing.given:
+        return search.interval_s(poses)
+    return search.action_costs(poses)
 
-    The absent column is empty, so ``in_view(search) @ b`` is P(object in view) for each viewpoint.
+
+def in_view(search: SearchModel, viewpoints: np.ndarray | None = None) -> sp.csr_array:
+    """M[v, h] = 1 if hypothesis ``h`` has a block in the view of ``viewpoints[v]``; sparse (len, H).
+
+    The absent (and gone) columns are empty, so ``in_view(search) @ b`` is P(object in view) for each
+    viewpoint.
     """
     coverage = search.viewpoints.coverage
     if viewpoints is not None:
         coverage = coverage[np.asarray(viewpoints)]
-    meets = (coverage @ search.placements.membership.T).tocsr()
+    meets = sp.csr_array(coverage @ search.hypothesis_blocks.T)
     meets.data[:] = 1.0
-    n_v = meets.shape[0]
-    return sp.csr_array((meets.data, meets.indices, meets.indptr), shape=(n_v, search.n_hypotheses))
+    return meets
 
 
 def _normalized(search: SearchModel, belief: np.ndarray) -> np.ndarray:
@@ -123,9 +141,10 @@ def _levels(search: SearchModel) -> np.ndarray:
 
 
 class GreedyPlanner:
-    """One-step expected information gain (bits) per unit cost; ends when no snapshot gains
-    ``min_gain_bits``. A zero cost (free snapshot, no motion) is floored at ``min_cost``, so with all
-    costs zero the planner maximizes the gain itself."""
+    """One-step expected information gain (bits) per unit cost, or per second of the action when the
+    scenario gives ``[timing]``; ends when no snapshot gains ``min_gain_bits``. A zero cost (free
+    snapshot, no motion) is floored at ``min_cost``, so with all costs zero the planner maximizes the
+    gain itself. A drifting object is scored where it will be at each picture."""
 
     name = "greedy"
 
@@ -142,27 +161,43 @@ class GreedyPlanner:
         self._entropy_excess = sp.csr_array(
             (binary_entropy(fa + excess.data) - self._h2_false_alarm, excess.indices, excess.indptr),
             shape=excess.shape)
+        self._folded_excess = shared(search, "seen_excess", lambda: self._excess)
+        self._folded_entropy = shared(search, "entropy_excess", lambda: self._entropy_excess)
 
     def reset(self) -> None:
         """The planner keeps no state between decisions."""
 
-    def information_gain(self, belief: np.ndarray) -> np.ndarray:
-        """IG(v) in bits for every viewpoint, shape (V,); the belief is normalized first."""
-        return self.information_gains(_normalized(self.search, belief)[None, :])[0]
+    def information_gain(self, belief: np.ndarray, pose: int = -1) -> np.ndarray:
+        """IG(v) in bits for every viewpoint from camera pose ``pose``, shape (V,); the belief is normalized
+        first (``pose`` matters only for a drifting object)."""
+        return self.information_gains(_normalized(self.search, belief)[None, :], np.array([pose]))[0]
 
-    def information_gains(self, beliefs: np.ndarray) -> np.ndarray:
-        """IG(v) in bits for rows of normalized beliefs (R, H), shape (R, V): two sparse products."""
-        p_seen = np.clip(self.search.detection.false_alarm + np.asarray(self._excess @ beliefs.T).T, 0.0, 1.0)
-        conditional = self._h2_false_alarm + np.asarray(self._entropy_excess @ beliefs.T).T
+    def information_gains(self, beliefs: np.ndarray, poses: np.ndarray | None = None) -> np.ndarray:
+        """IG(v) in bits for rows of normalized beliefs (R, H) at camera ``poses`` (R,) (needed for a
+        drifting object), shape (R, V): two (folded) products."""
+        if self.search.is_static:
+            excess = np.asarray(self._excess @ beliefs.T).T
+            entropy_excess = np.asarray(self._entropy_excess @ beliefs.T).T
+        else:
+            if poses is None:
+                raise ModelError("information gains of a drifting object need the camera poses")
+            excess = self._folded_excess.dot(beliefs, poses)
+            entropy_excess = self._folded_entropy.dot(beliefs, poses)
+        p_seen = np.clip(self.search.detection.false_alarm + excess, 0.0, 1.0)
+        conditional = self._h2_false_alarm + entropy_excess
         return np.maximum(binary_entropy(p_seen) - conditional, 0.0)
 
+    def scores(self, beliefs: np.ndarray, poses: np.ndarray) -> np.ndarray:
+        """Gain per unit (:func:`per_unit`) for rows of normalized beliefs at ``poses``, (R, V); -inf where
+        a snapshot gains less than ``min_gain_bits``."""
+        gain = self.information_gains(beliefs, poses)
+        return np.where(gain >= self.min_gain_bits,
+                        gain / np.maximum(per_unit(self.search, poses), self.min_cost), -np.inf)
+
     def plan(self, belief: np.ndarray, pose: int) -> Decision:
-        gain = self.information_gain(belief)
-        useful = gain >= self.min_gain_bits
-        if not useful.any():
+        ratio = self.scores(_normalized(self.search, belief)[None, :], np.array([pose]))[0]
+        if not np.isfinite(ratio.max()):
             return Decision()
-        costs = snapshot_costs(self.search, pose)
-        ratio = np.where(useful, gain / np.maximum(costs, self.min_cost), -np.inf)
         return Decision(viewpoint=_best(ratio, self.search, pose))
 
 
@@ -194,16 +229,19 @@ class IndexPlanner:
         meets = in_view(search, self.viewpoints)
         excess = search.seen_excess.tocsr()[self.viewpoints]
         self._detect = (search.detection.false_alarm * meets + excess).tocsr()
+        self._folded = FoldedTable(search, self._detect, self.viewpoints)
 
     def reset(self) -> None:
         """The planner keeps no state between decisions."""
 
-    def detection_probabilities(self, belief: np.ndarray) -> np.ndarray:
-        """p_v q_v for the close-up viewpoints ``self.viewpoints``, shape (len(self.viewpoints),)."""
-        return self._detect @ _normalized(self.search, belief)
+    def detection_probabilities(self, belief: np.ndarray, pose: int = -1) -> np.ndarray:
+        """p_v q_v for the close-up viewpoints ``self.viewpoints`` (at the picture's time for a drifting
+        object, whose interval depends on the camera ``pose``), shape (len(self.viewpoints),)."""
+        b = _normalized(self.search, belief)
+        return self._detect @ b if self.search.is_static else self._folded.dot(b, np.array([pose]))[0]
 
     def plan(self, belief: np.ndarray, pose: int) -> Decision:
-        detect = self.detection_probabilities(belief)
+        detect = self.detection_probabilities(belief, pose)
         if not detect.max() >= self.min_detection:
             return Decision()
         costs = snapshot_costs(self.search, pose, self.viewpoints)
@@ -245,7 +283,7 @@ class RasterPlanner:
         self.min_mass = float(min_mass)
         self.passes = passes
         self.order = boustrophedon_order(search)
-        self._meets = in_view(search, self.order)  # rows follow self.order
+        self._meets = FoldedTable(search, in_view(search, self.order), self.order)  # rows follow self.order
         self.reset()
 
     def reset(self) -> None:
@@ -254,7 +292,7 @@ class RasterPlanner:
         self._cursor = 0  # position in the current pass
 
     def plan(self, belief: np.ndarray, pose: int) -> Decision:
-        mass = self._meets @ _normalized(self.search, belief)
+        mass = self._meets.dot(_normalized(self.search, belief), np.array([pose]))[0]
         if not mass.max() >= self.min_mass:
             return Decision()
         while self.passes is None or self._pass < self.passes:
@@ -307,7 +345,7 @@ class CoarseToFinePlanner:
         self.min_mass = float(min_mass)
         vp = search.viewpoints
         self.levels = _levels(search)[::-1]  # coarsest first
-        self._meets = in_view(search)
+        self._meets = FoldedTable(search, in_view(search))
         self._members = [np.flatnonzero(vp.level == level) for level in self.levels]
         self.tiles = self._tiles()
 
@@ -334,14 +372,68 @@ class CoarseToFinePlanner:
                 return k
         return len(self._members) - 1
 
+    def mass_in_view(self, belief: np.ndarray, pose: int) -> np.ndarray:
+        """P(object in view) at each viewpoint's picture, from camera ``pose``, shape (V,)."""
+        return self._meets.dot(_normalized(self.search, belief), np.array([pose]))[0]
+
     def plan(self, belief: np.ndarray, pose: int) -> Decision:
-        mass = self._meets @ _normalized(self.search, belief)
+        mass = self.mass_in_view(belief, pose)
         if not mass.max() >= self.min_mass:
             return Decision()
         k = self.level_index(mass)
         candidates = self.tiles if k == 0 else self._members[k]
         if not mass[candidates].max() >= self.min_mass:  # only if a tile could miss some mass
             candidates = np.flatnonzero(mass >= self.min_mass)
+        return Decision(viewpoint=int(candidates[_best(mass[candidates], self.search, pose, candidates)]))
+
+
+# ---------------------------------------------------------------------------- flow sweep
+
+
+def sweep_order(search: SearchModel, viewpoints: np.ndarray) -> np.ndarray:
+    """``viewpoints`` sorted against the flow: downstream end first (highest index along the motion axis;
+    columns for a static object), then upstream, crossing the flow back and forth (boustrophedon)."""
+    rows, cols = np.divmod(search.viewpoints.centre[viewpoints], search.lattice.cols)
+    along, across = (cols, rows) if search.motion.axis == "cols" else (rows, cols)
+    rank = np.unique(-along, return_inverse=True)[1]  # 0 at the downstream end
+    key = np.where(rank % 2 == 0, across, -across)
+    return np.asarray(viewpoints)[np.lexsort((key, -along))]
+
+
+class FlowSweepPlanner(CoarseToFinePlanner):
+    """The sweep a production-line engineer would write: the coarsest level's tiles of the table
+    (:func:`tile_centres`), from the downstream end, where a moving object leaves first, upstream
+    against the flow (:func:`sweep_order`; a tile the object may drift into later is met again by the
+    front coming the other way), over and over; once a view holds the object with probability
+    ``confident`` it descends the zoom levels like :class:`CoarseToFinePlanner`. Tiles holding less
+    than ``min_mass`` are skipped; ends when no viewpoint holds ``min_mass``."""
+
+    name = "flow-sweep"
+
+    def __init__(self, search: SearchModel, confident: float = 0.8, min_mass: float = 1e-9) -> None:
+        super().__init__(search, confident, min_mass)
+        self.sweep = sweep_order(search, self.tiles)
+        self.reset()
+
+    def reset(self) -> None:
+        """Start again at the downstream end."""
+        self._cursor = 0
+
+    def plan(self, belief: np.ndarray, pose: int) -> Decision:
+        mass = self.mass_in_view(belief, pose)
+        if not mass.max() >= self.min_mass:
+            return Decision()
+        k = self.level_index(mass)
+        if k > 0:
+            candidates = self._members[k]
+            return Decision(viewpoint=int(candidates[_best(mass[candidates], self.search, pose, candidates)]))
+        n = self.sweep.size
+        for step in range(n):
+            position = (self._cursor + step) % n
+            if mass[self.sweep[position]] >= self.min_mass:
+                self._cursor = (position + 1) % n
+                return Decision(viewpoint=int(self.sweep[position]))
+        candidates = np.flatnonzero(mass >= self.min_mass)  # only if no tile holds the mass left
         return Decision(viewpoint=int(candidates[_best(mass[candidates], self.search, pose, candidates)]))
 
 
@@ -352,6 +444,7 @@ PLANNERS: dict[str, Callable[..., Planner]] = {
     "index": IndexPlanner,
     "raster": RasterPlanner,
     "coarse-to-fine": CoarseToFinePlanner,
+    "flow-sweep": FlowSweepPlanner,
 }
 
 

@@ -17,7 +17,9 @@ episodes, -0.12 [-0.63, +0.38]). With ``w = 0`` it is greedy.
 
 Per decision: two sparse products for IG, the 2C posteriors of C candidates (dense, C x H), and IG of
 every viewpoint at each of them (two sparse products with C x H columns); ``candidates`` per zoom
-level (by IG) bound C on large lattices.
+level (by IG) bound C on large lattices. A drifting object is predicted to each candidate's picture
+before its posteriors are formed, and greedy's gains fold the drift in (:mod:`armsearch.search.folding`);
+the unit is seconds when the scenario gives ``[timing]``, as for greedy.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 from armsearch.planners.base import Decision
-from armsearch.planners.heuristics import GreedyPlanner, _best, _normalized, snapshot_costs
+from armsearch.planners.heuristics import GreedyPlanner, _best, _normalized, per_unit, snapshot_costs
 from armsearch.pomdp.errors import ModelError
 from armsearch.search.structured import SearchModel
 from armsearch.search.values import stop_rule_viewpoints
@@ -60,7 +62,7 @@ class InformationLookaheadPlanner:
         self.greedy = GreedyPlanner(search, min_gain_bits=min_gain_bits)
         self._excess = search.seen_excess.tocsr()
         self._ends = stop_rule_viewpoints(search)
-        self._covers = search.placements.membership.T.tocsr()  # (N, P): the placements covering a block
+        self._covers = search.hypothesis_blocks.T.tocsr()  # (N, H): the hypotheses covering a block
         levels = search.viewpoints.level
         self._zooms = [np.flatnonzero(levels == z) for z in np.unique(levels)]
 
@@ -81,28 +83,32 @@ class InformationLookaheadPlanner:
         """score(v) for every viewpoint (-inf where not a candidate), shape (V,)."""
         search = self.search
         b = _normalized(search, belief)
-        gain = self.greedy.information_gains(b[None, :])[0]
+        gain = self.greedy.information_gains(b[None, :], np.array([pose]))[0]
         candidates = self._candidates(gain)
         out = np.full(search.n_viewpoints, -np.inf)
         if candidates.size == 0:
             return out
         seen = search.detection.false_alarm + self._excess[candidates].toarray()  # P(O1 | v, h), (C, H)
-        p_seen = seen @ b
-        after_seen = b * seen
+        if search.is_static:
+            at_picture, p_seen = b, seen @ b
+        else:  # each candidate's picture comes after its own interval of drift
+            at_picture = search.predicted_at(b, pose, candidates)
+            p_seen = (at_picture * seen).sum(axis=1)
+        after_seen = at_picture * seen
         after_seen /= np.maximum(after_seen.sum(axis=1, keepdims=True), 1e-300)
-        after_not = b * (1.0 - seen)
+        after_not = at_picture * (1.0 - seen)
         after_not /= np.maximum(after_not.sum(axis=1, keepdims=True), 1e-300)
-        next_seen = self.greedy.information_gains(after_seen).max(axis=1)
-        next_not = self.greedy.information_gains(after_not).max(axis=1)
+        next_seen = self.greedy.information_gains(after_seen, candidates).max(axis=1)
+        next_not = self.greedy.information_gains(after_not, candidates).max(axis=1)
         ends = self._ends[candidates]
         if ends.any():  # a positive ends the search: the rest is known if the declaration is right
             blocks = search.viewpoints.centre[candidates[ends]]  # the block a positive there declares
-            n_p = search.placements.n_placements
-            right = np.asarray(self._covers[blocks].multiply(after_seen[ends][:, :n_p]).sum(axis=1)).ravel()
+            right = np.asarray(self._covers[blocks].multiply(after_seen[ends]).sum(axis=1)).ravel()
             next_seen[ends] = right * entropies(after_seen[ends]) - (1.0 - right) * entropies(b[None, :])[0]
         value = gain[candidates] + self.weight * (p_seen * next_seen + (1.0 - p_seen) * next_not)
-        costs = np.maximum(snapshot_costs(search, pose, candidates), self.greedy.min_cost)
-        out[candidates] = value / costs
+        unit = (per_unit(search, np.array([pose]))[0][candidates] if search.timing.given
+                else snapshot_costs(search, pose, candidates))
+        out[candidates] = value / np.maximum(unit, self.greedy.min_cost)
         return out
 
     def plan(self, belief: np.ndarray, pose: int) -> Decision:

@@ -72,9 +72,20 @@ Estimator = Literal["tree", "sampled"]
 
 
 def scenario_wrong_penalty(search: SearchModel) -> float:
-    """The scenario's price of a wrong declaration in snapshot costs: (correct - wrong) / snapshot cost."""
+    """The scenario's price of a failed search, (correct - wrong) of its rewards: in snapshot costs when
+    snapshots are the only price, else in the units of its costs (e.g. seconds with ``time_per_s = 1``)."""
     spread = max(search.declare_correct - search.declare_wrong, 0.0)
+    if search.time_cost_per_s > 0:
+        return spread
     return spread / search.snapshot_cost if search.snapshot_cost > 0 else spread
+
+
+def unit_cost(search: SearchModel) -> float:
+    """The cost of a typical snapshot (what a pruned branch is charged per snapshot it would still need):
+    the snapshot cost, or the median action cost when robot time is priced."""
+    if search.time_cost_per_s == 0:
+        return search.snapshot_cost
+    return float(np.median(search.action_costs(np.arange(-1, search.n_viewpoints))))
 
 
 def stratified_truths(belief: np.ndarray, m: int, rng: np.random.Generator) -> np.ndarray:
@@ -150,12 +161,11 @@ class RolloutPlanner:
         self.rule = scenario.stop.rule if scenario is not None else "zoom1-positive"
         self.confidence = scenario.stop.confidence if scenario is not None else 0.95
         self._stops = levels == levels.min()
-        self._membership = search.placements.membership.tocsr()  # (P, N)
-        self._membership_t = self._membership.T.tocsr()  # (N, P)
-        n_p = search.placements.n_placements
-        covers = np.zeros((search.n_viewpoints, search.n_hypotheses), dtype=bool)  # the view's block is covered
-        covers[:, :n_p] = (self._membership_t[search.viewpoints.centre].toarray() > 0)
+        self._membership = search.hypothesis_blocks.tocsr()  # (H, N)
+        self._membership_t = self._membership.T.tocsr()  # (N, H)
+        covers = self._membership_t[search.viewpoints.centre].toarray() > 0  # (V, H): the view's block is covered
         self._declares_wrong = ~covers  # (V, H): a positive that ends the search at v declares a wrong block
+        self._unit_cost = unit_cost(search)
         self.last_costs: dict[int, float] = {}
         self._snapshots_taken = 0
 
@@ -170,18 +180,12 @@ class RolloutPlanner:
 
     # ------------------------------------------------------------------ the base policy, batched
     def _costs(self, poses: np.ndarray) -> np.ndarray:
-        """Snapshot + motion cost from each row's pose to every viewpoint, (R, V)."""
-        search = self.search
-        if search.motion_cost_per_m == 0:
-            return np.full((poses.size, search.n_viewpoints), search.snapshot_cost)
-        d = search.viewpoints.positions_m[None, :, :] - search.pose_positions_m[poses + 1][:, None, :]
-        return search.snapshot_cost + search.motion_cost_per_m * np.sqrt(np.einsum("rvk,rvk->rv", d, d))
+        """Snapshot, motion and time cost from each row's pose to every viewpoint, (R, V)."""
+        return self.search.action_costs(np.atleast_1d(poses))
 
     def _base_scores(self, beliefs: np.ndarray, poses: np.ndarray) -> np.ndarray:
-        """Greedy's information gain per unit cost for every row and viewpoint, (R, V)."""
-        gain = self.base.information_gains(beliefs)
-        return np.where(gain >= self.base.min_gain_bits, gain / np.maximum(self._costs(poses), self.base.min_cost),
-                        -np.inf)
+        """Greedy's scores (information gain per unit) for every row and viewpoint, (R, V)."""
+        return self.base.scores(beliefs, poses)
 
     def _candidates(self, belief: np.ndarray, pose: int) -> np.ndarray:
         scores = self._base_scores(belief[None, :], np.array([pose]))[0]
@@ -261,8 +265,9 @@ class RolloutPlanner:
         for depth in range(steps_left + 1):
             if beliefs.shape[0] == 0:
                 break
-            if depth == steps_left:  # the budget ends every search left
-                np.add.at(total, roots, weights * self.wrong_penalty * self._declared_wrong(beliefs))
+            if depth == steps_left:  # the budget ends every search left (a moving object is not pushed then)
+                failed = self._declared_wrong(beliefs) if search.is_static else np.ones(weights.size)
+                np.add.at(total, roots, weights * self.wrong_penalty * failed)
                 break
             scores = self._base_scores(beliefs, poses)
             # the stop rule, or the base policy's own end (no snapshot gains anything)
@@ -284,7 +289,7 @@ class RolloutPlanner:
             child_beliefs /= np.maximum(child_p, 1e-300)[:, None]
             pruned = ~expand & (child_weights > 0)
             if pruned.any():  # close a pruned branch at leaf_per_bit snapshots per bit of its entropy
-                leaf = self.leaf_per_bit * search.snapshot_cost * entropies(child_beliefs[pruned])
+                leaf = self.leaf_per_bit * self._unit_cost * entropies(child_beliefs[pruned])
                 np.add.at(total, child_roots[pruned], child_weights[pruned] * leaf)
             beliefs, weights = child_beliefs[expand], child_weights[expand]
             poses, roots = child_poses[expand], child_roots[expand]
@@ -297,6 +302,8 @@ class RolloutPlanner:
         (joint beliefs, not normalized; weights; poses; roots; P(o | row))."""
         search = self.search
         np.add.at(total, roots, weights * self._costs(poses)[np.arange(views.size), views])
+        if not search.is_static:  # the object drifts until the picture
+            beliefs = search.predict(beliefs, search.pair_interval_s(poses, views))
         joint_seen = beliefs * (search.detection.false_alarm + self._excess[views].toarray())
         p_seen = joint_seen.sum(axis=1)
         ends = self._stops[views] if self.rule == "zoom1-positive" else np.zeros(views.size, dtype=bool)
@@ -324,18 +331,25 @@ class RolloutPlanner:
 
     def _marginals(self, beliefs: np.ndarray) -> np.ndarray:
         """P(block covered) for rows of beliefs, (R, N)."""
-        return np.asarray(self._membership_t @ beliefs[:, : self.search.placements.n_placements].T).T
+        return np.asarray(self._membership_t @ beliefs.T).T
+
+    def _gone(self, beliefs: np.ndarray) -> np.ndarray:
+        gone = self.search.gone_index
+        return np.zeros(beliefs.shape[0]) if gone is None else beliefs[:, gone]
 
     def _rule_ends(self, beliefs: np.ndarray) -> np.ndarray:
-        """The belief-only part of the stop rule (confidence; absent under zoom1-positive)."""
+        """The belief-only part of the stop rule (confidence; absent or gone, together, under zoom1-positive)."""
         absent = beliefs[:, self.search.absent_index]
         if self.rule == "zoom1-positive":
-            return absent >= self.confidence
-        return np.maximum(self._marginals(beliefs).max(axis=1), absent) >= self.confidence
+            return absent + self._gone(beliefs) >= self.confidence
+        best = np.maximum(np.maximum(self._marginals(beliefs).max(axis=1), absent), self._gone(beliefs))
+        return best >= self.confidence
 
     def _declared_wrong(self, beliefs: np.ndarray) -> np.ndarray:
-        """P(wrong) of the declaration made at each belief: the likeliest block, or absent when likelier."""
-        return 1.0 - np.maximum(self._marginals(beliefs).max(axis=1), beliefs[:, self.search.absent_index])
+        """P(failure) of the declaration made at each belief: the likeliest block, or absent when likelier;
+        a declared "gone" (when that is likeliest) always fails."""
+        right = np.maximum(self._marginals(beliefs).max(axis=1), beliefs[:, self.search.absent_index])
+        return np.where(self._gone(beliefs) > right, 1.0, 1.0 - right)
 
     # ------------------------------------------------------------------ the sampled estimator
     def simulate(self, belief: np.ndarray, pose: int, first: np.ndarray) -> np.ndarray:
@@ -354,6 +368,8 @@ class RolloutPlanner:
         search, m = self.search, self.rollouts
         truths = stratified_truths(belief, m, self.rng)
         uniforms = self.rng.random((m, self.horizon))
+        drifts = None if search.is_static else np.tile(self.rng.random((m, self.horizon)), (first.size if first
+                                                                                               is not None else 1, 1))
         k = 1 if first is None else first.size
         rows = k * m
         beliefs = np.broadcast_to(belief, (rows, belief.size)).copy()
@@ -381,6 +397,10 @@ class RolloutPlanner:
                 break
             views = actions[live]
             paid = self._costs(poses[live])[np.arange(live.size), views]
+            if drifts is not None:  # the object (and the belief) drift until the picture
+                seconds = search.pair_interval_s(poses[live], views)
+                beliefs[live] = search.predict(beliefs[live], seconds)
+                truth[live] = search.motion.sample(truth[live], seconds, drifts[live, step])
             cost[live] += paid
             reward = -paid + (search.declare_correct * beliefs[live].max(axis=1) if mode else 0.0)
             gain[live] += weight[live] * reward

@@ -99,10 +99,11 @@ def in_view_distance(search: SearchModel, hypothesis: int, viewpoint: int) -> fl
         raise CalibrationError(f"hypothesis {hypothesis} is out of range 0..{search.n_hypotheses - 1}")
     if not 0 <= viewpoint < search.n_viewpoints:
         raise CalibrationError(f"viewpoint {viewpoint} is out of range 0..{search.n_viewpoints - 1}")
-    if hypothesis == search.absent_index:
+    if hypothesis in (search.absent_index, search.gone_index):
         return None
     square = set(view_square(search, viewpoint).tolist())
-    blocks = [b for b in search.placements.blocks_of(hypothesis).tolist() if b in square]
+    placement = int(search.motion.placement[hypothesis])
+    blocks = [b for b in search.placements.blocks_of(placement).tolist() if b in square]
     if not blocks:
         return None
     cols = search.lattice.cols
@@ -122,8 +123,10 @@ def view_distances(search: SearchModel) -> np.ndarray:
     dr = np.maximum(np.maximum(top - r0[:, None], 0), r0[:, None] - (top + pl.height[None, :] - 1))
     dc = np.maximum(np.maximum(left - c0[:, None], 0), c0[:, None] - (left + pl.width[None, :] - 1))
     in_view = (vp.coverage @ pl.membership.T).toarray() > 0
+    by_placement = np.where(in_view, np.hypot(dr, dc), np.nan)  # (V, P)
     out = np.full((search.n_viewpoints, search.n_hypotheses), np.nan)
-    out[:, : pl.n_placements] = np.where(in_view, np.hypot(dr, dc), np.nan)
+    live = np.flatnonzero(search.motion.placement >= 0)
+    out[:, live] = by_placement[:, search.motion.placement[live]]
     return out
 
 

@@ -28,20 +28,18 @@ from typing import Any
 
 import numpy as np
 
-from armsearch.evaluation.episode import Episode, SnapshotSkipped, Step, run_episode, sample_truth
+from armsearch.evaluation.episode import Episode, Reading, SnapshotSkipped, Step, run_episode, sample_truth
 from armsearch.planners.base import Planner
-from armsearch.robot.geometry import TableFrame, view_square
+from armsearch.robot.geometry import view_square
 from armsearch.robot.interfaces import CameraImage, CameraPose, Detection, Detector, ReachResult, RobotError
 from armsearch.robot.runlog import RunLog
 from armsearch.search.detection import NOT_SEEN, SEEN
+from armsearch.search.interception import ReachPlan
 from armsearch.search.stopping import block_marginals
-from armsearch.search.structured import SearchModel
+from armsearch.search.structured import HOME, SearchModel
 
 #: A picture whose brightest channel value is below this is "black" (no light, lens cap, dead sensor).
 BLACK_LEVEL = 8
-
-#: The share of the declared block's covering belief a placement needs for the push to aim at its centre.
-PLACEMENT_CONFIDENT = 0.9
 
 PlannerFactory = Callable[[SearchModel], Planner]
 
@@ -107,6 +105,9 @@ class RobotSensor:
         self.attempts = 0
         self.records: list[SnapshotRecord] = []
         self.fault_count = 0
+        self.pose = HOME
+        self.reach_result: ReachResult | None = None
+        self.reach_target_m: tuple[float, float, float] | None = None
 
     @property
     def last(self) -> SnapshotRecord | None:
@@ -141,8 +142,8 @@ class RobotSensor:
                 raise SnapshotSkipped(f"{kind} at {name}: {message}", kind=kind, reached=reached)
         raise AssertionError("unreachable")  # pragma: no cover
 
-    def observe(self, viewpoint: int) -> int:
-        """Move, capture, detect at planning viewpoint ``viewpoint``: 0 (O1) or 1 (O2)."""
+    def observe(self, viewpoint: int, now_s: float = 0.0) -> Reading:
+        """Move, capture, detect at planning viewpoint ``viewpoint`` starting at robot time ``now_s``."""
         self.attempts += 1
         v = int(viewpoint)
         world_v = int(self.viewpoints[v])
@@ -163,7 +164,25 @@ class RobotSensor:
         blocks = view_square(self.search, v)
         detection = self._tries(v, "detector", lambda: self.detector.detect(image, blocks), reached=True)
         self.records.append(SnapshotRecord(self.attempts, v, world_v, pose, image, detection))
-        return SEEN if detection.seen else NOT_SEEN
+        timing = self.search.timing
+        picture = now_s + timing.travel_s(self.search.travel_m(self.pose, v)) + timing.settle_s
+        self.pose = v
+        return Reading(SEEN if detection.seen else NOT_SEEN, picture, picture + timing.lag_s)
+
+    def reach(self, plan: ReachPlan) -> bool:
+        """Push at the plan's target (retried on an arm fault); whether the fingertips touched the object."""
+        target = self.world.frame.to_world(np.array(plan.target_m))
+        self.reach_target_m = (float(target[0]), float(target[1]), float(target[2]))
+        message = ""
+        for attempt in range(self.retries + 1):
+            try:
+                self.reach_result = self.world.arm.reach(self.reach_target_m)
+                return bool(self.reach_result.contact)
+            except RobotError as exc:
+                message = f"{type(exc).__name__}: {exc}"
+                self._fault(-1, "reach", "failed" if attempt == self.retries else "retried", message)
+        self.reach_result = ReachResult(False, self.reach_target_m, f"reach failed: {message}")
+        return False
 
 
 class _Unusable(Exception):  # noqa: N818
@@ -189,24 +208,6 @@ class RobotEpisode:
         return self.episode.summary(self.search) | {
             "reached": self.reached, "faults": len(self.episode.faults),
             "removed_viewpoints": list(self.removed_viewpoints)}
-
-
-def reach_target(search: SearchModel, frame: TableFrame, belief: np.ndarray, block: int,
-                 confident: float = PLACEMENT_CONFIDENT) -> tuple[float, float, float]:
-    """Where to push (on the table top): the centre of the most probable placement covering ``block`` when
-    it holds at least ``confident`` of the belief on the placements covering ``block``, else the centre of
-    ``block`` itself (always on the object when the declaration is right; a wrongly guessed placement's
-    centre would put the push on the object's edge or beside it)."""
-    covering = search.placements.covering(int(block))
-    weights = np.asarray(belief, dtype=float)[covering] if covering.size else np.zeros(0)
-    total = float(weights.sum()) if weights.size else 0.0
-    if not total > 0.0 or weights.max() < confident * total:
-        centre = frame.block_centre_world(int(block))
-    else:
-        placement = int(covering[int(np.argmax(weights))])
-        blocks = search.placements.blocks_of(placement)
-        centre = np.mean([frame.block_centre_world(int(b)) for b in blocks], axis=0)
-    return (float(centre[0]), float(centre[1]), float(centre[2]))
 
 
 def _is_planner(planner: Any) -> bool:
@@ -300,16 +301,9 @@ def run_robot_search(search: SearchModel, planner: Planner | PlannerFactory, wor
 
     status = "failed"
     episode: Episode | None = None
-    reach: ReachResult | None = None
-    target: tuple[float, float, float] | None = None
     try:
         episode = run_episode(plan_search, the_planner, sensor, truth, max_snapshots=max_snapshots,
                               on_step=step_done)
-        target_block = episode.declaration.target
-        if episode.localized and isinstance(target_block, tuple):  # not after the budget ran out
-            belief = episode.steps[-1].belief if episode.steps else plan_search.prior
-            target = reach_target(plan_search, world.frame, belief, lattice.index(*target_block))
-            reach = _reach(world, target, sensor, retries)
         status = "done"
     except KeyboardInterrupt:
         status = "interrupted"
@@ -320,6 +314,7 @@ def run_robot_search(search: SearchModel, planner: Planner | PlannerFactory, wor
                 target_block = episode.declaration.target
                 declared = (lattice.block_name(lattice.index(*target_block)) if isinstance(target_block, tuple)
                             else str(target_block))
+                reach = sensor.reach_result
                 log.finish(run_id, "done", declared=declared,
                            correct=episode.correct, reached=bool(reach is not None and reach.contact),
                            detail=f"stopped by the {episode.stopped_by}"
@@ -327,20 +322,9 @@ def run_robot_search(search: SearchModel, planner: Planner | PlannerFactory, wor
             else:
                 log.finish(run_id, status, detail="Ctrl-C" if status == "interrupted" else "error")
     assert episode is not None
+    reach = sensor.reach_result
     return RobotEpisode(episode, plan_search, bool(reach is not None and reach.contact), reach, removed,
-                        sensor.records, run_id, target, sensor.fault_count)
-
-
-def _reach(world: Any, target: tuple[float, float, float], sensor: RobotSensor, retries: int) -> ReachResult:
-    """The push at ``target``, retried on an arm fault; a persistent fault is a reach without contact."""
-    message = ""
-    for attempt in range(retries + 1):
-        try:
-            return world.arm.reach(target)
-        except RobotError as exc:
-            message = f"{type(exc).__name__}: {exc}"
-            sensor._fault(-1, "reach", "failed" if attempt == retries else "retried", message)
-    return ReachResult(False, tuple(float(x) for x in target), f"reach failed: {message}")  # type: ignore[arg-type]
+                        sensor.records, run_id, sensor.reach_target_m, sensor.fault_count)
 
 
 def save_robot_gif(robot_episode: RobotEpisode, path: str | Path, seconds_per_frame: float = 0.8) -> Path:

@@ -4,6 +4,7 @@ Search and Reach to Known Objects" (lattice, object, zoom levels, detection curv
 Keys (``*`` = required; every table rejects unknown keys)::
 
     name* = "seed-box"            discount* = 0.95          # 0 < discount <= 1
+    description = ""              (one line, shown by ``armsearch scenarios``)
     [lattice]   rows*, cols* (int >= 1), block_m* (> 0, metres)
     [object]    size_blocks* = [length, width], orientations = [0, 90] (multiples of 90, degrees),
                 absent_probability = 0.0 (in [0, 1))
@@ -18,7 +19,16 @@ Keys (``*`` = required; every table rejects unknown keys)::
     [reward]    kind = "mode" | "declare"; correct = 10.0 (mode: weight of max_h b(h); declare: right),
                 wrong = -20.0 (declare only);
                 target = "block" | "placement" (what a declaration names; declare only)
-    [costs]     snapshot = 1.0, motion_per_m = 0.0 (both >= 0, charged as negative rewards)
+    [costs]     snapshot = 1.0, motion_per_m = 0.0, time_per_s = 0.0 (all >= 0, charged as negative
+                rewards: per snapshot, per metre of camera travel, per second of robot time)
+    [timing]    camera_speed_m_s = 0.25 (> 0), settle_s = 0.2, capture_s = 0.1, detect_s = 0.05 (>= 0),
+                decision_s = "measured" (or seconds >= 0 per decision); see :mod:`armsearch.search.timing`.
+                Without the table these defaults still give every search a robot clock, and the
+                planners that weigh time (greedy's gain per second) keep their time-free behaviour
+    [motion]    kind = "static" | "drift"; drift only: axis = "cols" | "rows" (the object advances towards
+                higher indices), speeds_m_s* = [...] (>= 0), speed_probabilities = uniform (sum to 1),
+                slip = 0.0 (per-action chance of one block more or less), resolution = 4 (positions
+                tracked per block, 1..64); see :mod:`armsearch.search.motion`
     [stop]      rule = "zoom1-positive" | "confidence"; confidence = 0.95 (in (0, 1]); max_snapshots = 40
     [prior]     weights = [[...], ...] (rows x cols, >= 0; a placement weighs the mean of its blocks)
 
@@ -128,6 +138,24 @@ class RewardSpec(_Table):
 class CostsSpec(_Table):
     snapshot: NonNegativeFloat = 1.0
     motion_per_m: NonNegativeFloat = 0.0
+    time_per_s: NonNegativeFloat = 0.0
+
+
+class TimingSpec(_Table):
+    camera_speed_m_s: PositiveFloat = 0.25
+    settle_s: NonNegativeFloat = 0.2
+    capture_s: NonNegativeFloat = 0.1
+    detect_s: NonNegativeFloat = 0.05
+    decision_s: NonNegativeFloat | Literal["measured"] = "measured"
+
+
+class MotionSpec(_Table):
+    kind: Literal["static", "drift"] = "static"
+    axis: Literal["cols", "rows"] = "cols"
+    speeds_m_s: Annotated[tuple[NonNegativeFloat, ...], Field(min_length=1, max_length=64)] | None = None
+    speed_probabilities: Annotated[tuple[Probability, ...], Field(min_length=1)] | None = None
+    slip: Probability = 0.0
+    resolution: Annotated[StrictInt, Field(ge=1, le=64)] = 4
 
 
 class StopSpec(_Table):
@@ -144,6 +172,7 @@ class Scenario(_Table):
     """A validated, self-contained search scenario (see the module docstring for the keys)."""
 
     name: Annotated[StrictStr, Field(min_length=1)]
+    description: StrictStr = ""
     discount: Annotated[StrictFloat, Field(gt=0.0, le=1.0)]
     lattice: LatticeSpec
     object: ObjectSpec
@@ -152,6 +181,8 @@ class Scenario(_Table):
     detection: DetectionSpec
     reward: RewardSpec = RewardSpec()
     costs: CostsSpec = CostsSpec()
+    timing: TimingSpec | None = None
+    motion: MotionSpec = MotionSpec()
     stop: StopSpec = StopSpec()
     prior: PriorSpec = PriorSpec()
 
@@ -180,10 +211,33 @@ def load_scenario(path: str | Path) -> Scenario:
     return parse_scenario(text, str(p), base_dir=p.parent)
 
 
+#: The scenarios shipped with the package (``armsearch/data/NAME.toml``), the default first.
+BUILTIN_SCENARIOS: tuple[str, ...] = ("seed-box", "production-line", "coupler")
+DEFAULT_SCENARIO = "seed-box"
+
+
+def builtin_scenario(name: str = DEFAULT_SCENARIO) -> Scenario:
+    """A scenario shipped with the package, by name (see :data:`BUILTIN_SCENARIOS`)."""
+    if name not in BUILTIN_SCENARIOS:
+        raise ScenarioError(f"no built-in scenario {name!r}; built-in scenarios: {', '.join(BUILTIN_SCENARIOS)} "
+                            "(or give the path of a scenario TOML file)")
+    resource = resources.files("armsearch") / "data" / f"{name}.toml"
+    return parse_scenario(resource.read_text(encoding="utf-8"), f"armsearch/data/{name}.toml")
+
+
 def default_scenario() -> Scenario:
     """The paper's 2:1 box on a 6 x 8 lattice (``armsearch/data/seed-box.toml``)."""
-    resource = resources.files("armsearch") / "data" / "seed-box.toml"
-    return parse_scenario(resource.read_text(encoding="utf-8"), "armsearch/data/seed-box.toml")
+    return builtin_scenario(DEFAULT_SCENARIO)
+
+
+def scenario_by_name_or_path(value: str | Path | None) -> Scenario:
+    """A built-in scenario by name, or a scenario file (a path that exists wins over a built-in name);
+    None gives the default scenario."""
+    if value is None:
+        return default_scenario()
+    if str(value) in BUILTIN_SCENARIOS and not Path(value).exists():
+        return builtin_scenario(str(value))
+    return load_scenario(value)
 
 
 def parse_scenario(text: str, source: str = "<scenario>", base_dir: str | Path | None = None) -> Scenario:
@@ -345,6 +399,29 @@ def _check_consistency(s: Scenario, detection_origin: str) -> list[str]:
     if s.viewpoints.home_m is not None and not all(math.isfinite(v) for v in s.viewpoints.home_m):
         problems.append("viewpoints.home_m: coordinates must be finite")
     problems += _check_prior(s, fitting)
+    problems += _check_motion(s.motion)
+    return problems
+
+
+def _check_motion(m: MotionSpec) -> list[str]:
+    if m.kind == "static":
+        given = [key for key, value in (("axis", m.axis != "cols"), ("speeds_m_s", m.speeds_m_s is not None),
+                                        ("speed_probabilities", m.speed_probabilities is not None),
+                                        ("slip", m.slip != 0.0), ("resolution", m.resolution != 4)) if value]
+        return [f"motion.{key}: applies to kind = \"drift\" only (this scenario's motion is static)"
+                for key in given]
+    if m.speeds_m_s is None:
+        return ["motion.speeds_m_s: required for kind = \"drift\"; give the possible speeds, e.g. [0.02, 0.04]"]
+    problems = []
+    if len(set(m.speeds_m_s)) != len(m.speeds_m_s):
+        problems.append(f"motion.speeds_m_s: a speed is listed twice in {list(m.speeds_m_s)}")
+    if m.speed_probabilities is not None:
+        if len(m.speed_probabilities) != len(m.speeds_m_s):
+            problems.append(f"motion.speed_probabilities: {len(m.speed_probabilities)} values for "
+                            f"{len(m.speeds_m_s)} speeds; give one probability per speed")
+        elif abs(math.fsum(m.speed_probabilities) - 1.0) > 1e-9:
+            problems.append(f"motion.speed_probabilities: they sum to {math.fsum(m.speed_probabilities):.12g}; "
+                            "they must sum to 1")
     return problems
 
 
@@ -423,7 +500,8 @@ def nested_toml_tables(name: str, table: Mapping[str, Any]) -> list[str]:
 
 
 def _to_toml(s: Scenario) -> str:
-    lines = [f"name = {_value(s.name)}", f"discount = {_value(s.discount)}", ""]
+    lines = [f"name = {_value(s.name)}", *([f"description = {_value(s.description)}"] if s.description else []),
+             f"discount = {_value(s.discount)}", ""]
     lines += _table("lattice", s.lattice)
     lines += _table("object", s.object)
     for z in s.zoom:
@@ -436,6 +514,10 @@ def _to_toml(s: Scenario) -> str:
         lines += nested_toml_tables("detection.network", s.detection.network)
     lines += _table("reward", s.reward)
     lines += _table("costs", s.costs)
+    if s.timing is not None:
+        lines += _table("timing", s.timing)
+    if s.motion != MotionSpec():
+        lines += _table("motion", s.motion)
     lines += _table("stop", s.stop)
     if s.prior.weights is not None:
         lines += ["[prior]", "weights = [", *(f"    {_value(row)}," for row in s.prior.weights), "]", ""]

@@ -1,8 +1,12 @@
 """The structured (fast-path) search model of Silaghi and Zheng, "POMDPs for Robotic Arm Search and Reach to
-Known Objects", section 4: the target is static and the camera pose is known, so the belief lives on
-the hypotheses only (placements + absent) and an update after snapshot ``v`` and observation ``o`` is
+Known Objects", section 4: the camera pose is known, so the belief lives on the hypotheses only
+(placements + absent; with a drifting object, (speed, placement, phase) + absent + gone, see
+:mod:`armsearch.search.motion`). A snapshot ``v`` taken from pose ``p`` first lets the object drift
+over the interval between the two pictures (:meth:`SearchModel.interval_s`), then corrects:
 
-    b'(h) = L[v][o](h) b(h) / sum_h' L[v][o](h') b(h'),   L[v][O1] = false_alarm + D[v], L[v][O2] = 1 - L[v][O1]
+    b_pred = predict(b, interval(p, v))                     (the identity for a static object)
+    b'(h) = L[v][o](h) b_pred(h) / sum_h' L[v][o](h') b_pred(h'),
+    L[v][O1] = false_alarm + D[v],  L[v][O2] = 1 - L[v][O1]
 
 with D the sparse in-view excess of :func:`armsearch.search.detection.seen_excess`. The generic
 tabular forms of :mod:`armsearch.search.tabular` give the same posteriors.
@@ -23,7 +27,9 @@ from armsearch.pomdp.errors import ImpossibleObservation, ModelError
 from armsearch.search.detection import NOT_SEEN, OBSERVATIONS, SEEN, DetectionModel, seen_excess
 from armsearch.search.footprints import Placements, build_placements, placement_prior
 from armsearch.search.lattice import Lattice
+from armsearch.search.motion import Motion
 from armsearch.search.scenario import Scenario
+from armsearch.search.timing import MEASURED, Timing
 from armsearch.search.viewpoints import Viewpoints, Zoom, build_viewpoints
 
 HOME = -1
@@ -51,6 +57,9 @@ class SearchModel:
     declare_correct: float
     declare_wrong: float
     declare_target: str
+    motion: Motion = field(repr=False)
+    timing: Timing = field(default_factory=Timing)
+    time_cost_per_s: float = 0.0
     notes: tuple[str, ...] = ()
     scenario: Scenario | None = field(default=None, repr=False)
 
@@ -60,8 +69,9 @@ class SearchModel:
         """Build every array of the model from a validated scenario."""
         lattice = Lattice(scenario.lattice.rows, scenario.lattice.cols, scenario.lattice.block_m)
         placements = build_placements(lattice, scenario.object.size_blocks, scenario.object.orientations)
+        motion = _motion(scenario, placements)
         weights = None if scenario.prior.weights is None else np.asarray(scenario.prior.weights, dtype=float)
-        prior = placement_prior(placements, scenario.object.absent_probability, weights)
+        prior = motion.prior(placement_prior(placements, scenario.object.absent_probability, weights))
         zooms = [Zoom(z.level, z.view_blocks, z.height_m) for z in scenario.zoom]
         viewpoints = build_viewpoints(lattice, zooms, placements, scenario.viewpoints.reduction)
         detection = DetectionModel(scenario.detection.false_alarm,
@@ -72,11 +82,13 @@ class SearchModel:
             home = np.array([*lattice.centre_of_table_m, max(z.height_m for z in zooms)])
         return cls(
             name=scenario.name, lattice=lattice, placements=placements, viewpoints=viewpoints,
-            detection=detection, prior=prior, seen_excess=seen_excess(placements, viewpoints, detection),
+            detection=detection, prior=prior,
+            seen_excess=motion.expand_placements(seen_excess(placements, viewpoints, detection)),
             discount=scenario.discount, snapshot_cost=scenario.costs.snapshot,
             motion_cost_per_m=scenario.costs.motion_per_m, home_m=home, reward_kind=scenario.reward.kind,
             declare_correct=scenario.reward.correct, declare_wrong=scenario.reward.wrong,
-            declare_target=scenario.reward.target,
+            declare_target=scenario.reward.target, motion=motion, timing=_timing(scenario),
+            time_cost_per_s=scenario.costs.time_per_s,
             notes=viewpoints.notes + tuple(detection.check_against(zooms)), scenario=scenario,
         )
 
@@ -91,11 +103,25 @@ class SearchModel:
     # ------------------------------------------------------------------ sizes and names
     @property
     def n_hypotheses(self) -> int:
-        return self.placements.n_hypotheses
+        return self.motion.n_hypotheses
 
     @property
     def absent_index(self) -> int:
-        return self.placements.absent_index
+        return self.motion.absent_index
+
+    @property
+    def gone_index(self) -> int | None:
+        """Index of "gone" (the object left the workspace); None for a static object."""
+        return self.motion.gone_index
+
+    @property
+    def is_static(self) -> bool:
+        return self.motion.is_static
+
+    @property
+    def hypothesis_blocks(self) -> sp.csr_array:
+        """B[h, block] = 1 if hypothesis ``h`` covers ``block``; sparse (H, N), empty rows for absent and gone."""
+        return self.motion.blocks
 
     @property
     def n_viewpoints(self) -> int:
@@ -103,7 +129,7 @@ class SearchModel:
 
     @property
     def hypothesis_names(self) -> tuple[str, ...]:
-        return self.placements.names
+        return self.motion.names
 
     @property
     def viewpoint_names(self) -> tuple[str, ...]:
@@ -114,8 +140,9 @@ class SearchModel:
         return OBSERVATIONS
 
     def summary(self) -> str:
+        moving = "" if self.is_static else f", {self.n_hypotheses:,} hypotheses ({self.motion.describe()})"
         return (f"{self.name}: {self.lattice.rows}x{self.lattice.cols} lattice, {self.placements.n_placements} "
-                f"placements + absent, {self.n_viewpoints} viewpoints, {self.seen_excess.nnz} in-view pairs")
+                f"placements + absent{moving}, {self.n_viewpoints} viewpoints, {self.seen_excess.nnz} in-view pairs")
 
     # ------------------------------------------------------------------ likelihoods
     def likelihood(self, viewpoint: int, observation: int) -> np.ndarray:
@@ -170,8 +197,9 @@ class SearchModel:
     def _belief(self, beliefs: np.ndarray) -> np.ndarray:
         b = np.asarray(beliefs, dtype=float)
         if b.shape[-1:] != (self.n_hypotheses,):
+            parts = "placements + absent" if self.is_static else "placements x speeds x positions + absent + gone"
             raise ModelError(f"{self.name}: a belief over hypotheses needs {self.n_hypotheses} entries "
-                             f"({self.placements.n_placements} placements + absent), got shape {b.shape}")
+                             f"({self.placements.n_placements} {parts}), got shape {b.shape}")
         return b
 
     def _check(self, viewpoint: int, observation: int) -> None:
@@ -193,36 +221,93 @@ class SearchModel:
         return float(d) if np.ndim(d) == 0 else d
 
     def snapshot_rewards(self) -> np.ndarray:
-        """R(pose, v) = -snapshot_cost - motion_cost_per_m * travel, shape (V + 1, V); row 0 is home."""
-        p = self.pose_positions_m
-        travel = np.linalg.norm(p[:, None, :] - self.viewpoints.positions_m[None, :, :], axis=-1)
-        return -self.snapshot_cost - self.motion_cost_per_m * travel
+        """R(pose, v) = -snapshot_cost - motion_cost_per_m * travel - time_cost_per_s * interval(pose, v),
+        shape (V + 1, V); row 0 is home."""
+        return -self.action_costs(np.arange(-1, self.n_viewpoints))
+
+    # ------------------------------------------------------------------ time and drift
+    def interval_s(self, poses: int | np.ndarray, viewpoints: np.ndarray | None = None) -> np.ndarray:
+        """Seconds from the last picture (or the start, at home) to the picture at each viewpoint, as the
+        planning model sees it (:mod:`armsearch.search.timing`): shape (V,) for one pose, (n, V) for an
+        array of poses; ``viewpoints`` picks the columns."""
+        poses = np.asarray(poses)
+        positions = self.viewpoints.positions_m if viewpoints is None else self.viewpoints.positions_m[viewpoints]
+        d = positions[None, :, :] - self.pose_positions_m[np.atleast_1d(poses) + 1][:, None, :]
+        travel = np.sqrt(np.einsum("nvk,nvk->nv", d, d))
+        t = self.timing
+        lag = np.where(np.atleast_1d(poses) == HOME, 0.0, t.lag_s)[:, None]
+        seconds = lag + t.model_decision_s + travel / t.camera_speed_m_s + t.settle_s
+        return seconds[0] if poses.ndim == 0 else seconds
+
+    def pair_interval_s(self, poses: np.ndarray, viewpoints: np.ndarray) -> np.ndarray:
+        """:meth:`interval_s` of each (pose, viewpoint) pair, shape (n,)."""
+        poses, viewpoints = np.asarray(poses), np.asarray(viewpoints)
+        d = self.viewpoints.positions_m[viewpoints] - self.pose_positions_m[poses + 1]
+        t = self.timing
+        lag = np.where(poses == HOME, 0.0, t.lag_s)
+        return lag + t.model_decision_s + np.sqrt(np.einsum("nk,nk->n", d, d)) / t.camera_speed_m_s + t.settle_s
+
+    def action_costs(self, poses: int | np.ndarray, viewpoints: np.ndarray | None = None) -> np.ndarray:
+        """snapshot + motion_per_m * travel + time_per_s * interval from each pose, shape as :meth:`interval_s`."""
+        poses = np.asarray(poses)
+        n_v = self.n_viewpoints if viewpoints is None else len(viewpoints)
+        if self.motion_cost_per_m == 0 and self.time_cost_per_s == 0:
+            shape = (n_v,) if poses.ndim == 0 else (poses.size, n_v)
+            return np.full(shape, self.snapshot_cost)
+        positions = self.viewpoints.positions_m if viewpoints is None else self.viewpoints.positions_m[viewpoints]
+        d = positions[None, :, :] - self.pose_positions_m[np.atleast_1d(poses) + 1][:, None, :]
+        costs = self.snapshot_cost + self.motion_cost_per_m * np.sqrt(np.einsum("nvk,nvk->nv", d, d))
+        if self.time_cost_per_s:
+            costs = costs + self.time_cost_per_s * np.atleast_2d(self.interval_s(np.atleast_1d(poses), viewpoints))
+        return costs[0] if poses.ndim == 0 else costs
+
+    def predict(self, beliefs: np.ndarray, seconds: float | np.ndarray) -> np.ndarray:
+        """Beliefs (H,) or rows (n, H) after the object drifts ``seconds`` (one per row, or one for all);
+        a static object's beliefs are returned unchanged (the same array)."""
+        return self.motion.predict(beliefs, seconds)
+
+    def predicted_at(self, belief: np.ndarray, pose: int, viewpoints: np.ndarray | None = None) -> np.ndarray:
+        """The belief at the time of the picture at each viewpoint, shape (V, H) (or (len(viewpoints), H)); a
+        read-only broadcast of ``belief`` when the object is static."""
+        b = np.asarray(belief, dtype=float)
+        n_v = self.n_viewpoints if viewpoints is None else len(viewpoints)
+        if self.is_static:
+            return np.broadcast_to(b, (n_v, b.size))
+        return self.motion.predict(np.broadcast_to(b, (n_v, b.size)), self.interval_s(pose, viewpoints))
+
+    def transition(self, belief: np.ndarray, pose: int, viewpoint: int) -> np.ndarray:
+        """The belief at the picture of ``viewpoint`` taken after one at ``pose`` (the prediction step)."""
+        return self.predict(belief, float(self.interval_s(pose, np.array([viewpoint]))[0]))
 
     @cached_property
     def declaration_names(self) -> tuple[str, ...]:
-        """Names of the declare actions: ``declare-<block or placement>`` and ``declare-absent``."""
+        """Names of the declare actions: ``declare-<block or placement>``, ``declare-absent`` and, for a
+        drifting object, ``declare-gone``."""
         if self.declare_target == "block":
             targets = [self.lattice.block_name(i) for i in range(self.lattice.n_blocks)]
         else:
-            targets = list(self.hypothesis_names[:-1])
-        return (*(f"declare-{t}" for t in targets), "declare-absent")
+            targets = list(self.placements.names[:-1])
+        ends = ("declare-absent",) if self.is_static else ("declare-absent", "declare-gone")
+        return (*(f"declare-{t}" for t in targets), *ends)
 
     @cached_property
     def declaration_correct(self) -> np.ndarray:
         """C[h, d] = True if declaration ``d`` is correct when hypothesis ``h`` holds; shape (H, D).
 
         Declaring a block is correct iff the true placement covers it; declaring a placement iff it is
-        the true one; declaring absent iff the object is absent.
+        the true one; declaring absent iff the object is absent; gone iff it left the workspace.
         """
-        n_h = self.n_hypotheses
         if self.declare_target == "block":
-            member = self.placements.membership.toarray() > 0
+            member = self.hypothesis_blocks.toarray() > 0
         else:
-            member = np.eye(self.placements.n_placements, dtype=bool)
-        correct = np.zeros((n_h, member.shape[1] + 1), dtype=bool)
-        correct[:-1, :-1] = member
-        correct[-1, -1] = True
-        return correct
+            member = np.zeros((self.n_hypotheses, self.placements.n_placements), dtype=bool)
+            live = np.flatnonzero(self.motion.placement >= 0)
+            member[live, self.motion.placement[live]] = True
+        ends = np.zeros((self.n_hypotheses, 1 if self.is_static else 2), dtype=bool)
+        ends[self.absent_index, 0] = True
+        if self.gone_index is not None:
+            ends[self.gone_index, 1] = True
+        return np.concatenate([member, ends], axis=1)
 
     def declaration_rewards(self) -> np.ndarray:
         """R(h, d): ``correct`` or ``wrong`` reward of each declaration, shape (H, D)."""
@@ -233,3 +318,19 @@ class SearchModel:
         """The paper's belief reward rho(b) = max_h b(h) (the mode of the belief)."""
         m = np.max(np.asarray(beliefs), axis=-1)
         return float(m) if np.ndim(m) == 0 else m
+
+
+def _motion(scenario: Scenario, placements: Placements) -> Motion:
+    spec = scenario.motion
+    if spec.kind == "static":
+        return Motion.static(placements)
+    return Motion.drift(placements, axis=spec.axis, speeds_m_s=spec.speeds_m_s or (),
+                        speed_probabilities=spec.speed_probabilities, slip=spec.slip, resolution=spec.resolution)
+
+
+def _timing(scenario: Scenario) -> Timing:
+    spec = scenario.timing
+    if spec is None:
+        return Timing()
+    decision = None if spec.decision_s == MEASURED else float(spec.decision_s)
+    return Timing(spec.camera_speed_m_s, spec.settle_s, spec.capture_s, spec.detect_s, decision, given=True)
