@@ -32,7 +32,9 @@ from armsearch.search.planning import ScenarioPolicy
 runner = CliRunner()
 CHEAP = "greedy,raster,index"
 #: Keys of a planner's JSON summary that are wall-clock timings (they differ between runs).
-TIMINGS = {"decision_ms_median", "decision_ms_p95"}
+# wall-clock timings, and the robot clock, which charges the measured decision times
+TIMINGS = {"decision_ms_median", "decision_ms_p95", "robot_seconds_mean", "robot_seconds_ci",
+           "robot_seconds_controlled", "robot_seconds_vs_reference"}
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 

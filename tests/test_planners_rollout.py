@@ -111,35 +111,45 @@ def test_declarations_are_judged_against_each_row_truth() -> None:
 # ---------------------------------------------------------------------------- the tree estimator
 
 
-def _small(rule: str, motion: float = 0.0) -> SearchModel:
+def _small(rule: str, motion: float = 0.0, drift: bool = False) -> SearchModel:
     data = default_scenario().model_dump(exclude_none=True)
     data["lattice"] = {**data["lattice"], "rows": 3, "cols": 4}
     data["object"] = {**data["object"], "absent_probability": 0.1}
     data["stop"] = {**data["stop"], "rule": rule, "confidence": 0.9}
     data["costs"] = {**data["costs"], "motion_per_m": motion}
+    if drift:
+        data["costs"] |= {"time_per_s": 1.0}
+        data["timing"] = {"camera_speed_m_s": 0.5, "decision_s": 0.05}
+        data["motion"] = {"kind": "drift", "speeds_m_s": [0.01, 0.04], "slip": 0.1, "resolution": 2}
     return SearchModel.from_scenario(scenario_from_dict(data))
 
 
 def _brute_q(search: SearchModel, planner: RolloutPlanner, belief: np.ndarray, pose: int, view: int,
              left: int) -> float:
-    """Q(view) by recursion over both observations, the base policy being GreedyPlanner.plan itself."""
+    """Q(view) by recursion over both observations, the base policy being GreedyPlanner.plan itself and the
+    drift (for a moving object) the model's own prediction before each picture."""
     greedy = GreedyPlanner(search)
     rule = search.scenario.stop.rule
     closeup = search.viewpoints.level == search.viewpoints.level.min()
-    member = search.placements.membership.toarray() > 0
+    member = search.hypothesis_blocks.toarray() > 0  # (H, N)
     penalty, confidence = planner.wrong_penalty, search.scenario.stop.confidence
 
+    def gone(b: np.ndarray) -> float:
+        return 0.0 if search.gone_index is None else float(b[search.gone_index])
+
     def declared_wrong(b: np.ndarray) -> float:
-        marginals = member.T.astype(float) @ b[: search.placements.n_placements]
-        return 1.0 - max(marginals.max(), b[search.absent_index])
+        right = max((member.T.astype(float) @ b).max(), b[search.absent_index])
+        return 1.0 if gone(b) > right else 1.0 - right
 
     def ends(b: np.ndarray) -> bool:
-        marginals = member.T.astype(float) @ b[: search.placements.n_placements]
+        marginals = member.T.astype(float) @ b
         if rule == "zoom1-positive":
-            return b[search.absent_index] >= confidence
-        return max(marginals.max(), b[search.absent_index]) >= confidence
+            return b[search.absent_index] + gone(b) >= confidence
+        return max(marginals.max(), b[search.absent_index], gone(b)) >= confidence
 
     def value(b: np.ndarray, p: int, k: int) -> float:
+        if k == 0 and not search.is_static and not ends(b):
+            return penalty  # a moving object is not pushed after the budget
         if ends(b) or k == 0:
             return penalty * declared_wrong(b)
         decision = greedy.plan(b, p)
@@ -149,15 +159,16 @@ def _brute_q(search: SearchModel, planner: RolloutPlanner, belief: np.ndarray, p
 
     def q(b: np.ndarray, p: int, v: int, k: int) -> float:
         total = float(snapshot_costs(search, p, np.array([v]))[0])
+        at_picture = search.transition(b, p, v)
         for o in (SEEN, 1 - SEEN):
-            joint = b * search.likelihood(v, o)
+            joint = at_picture * search.likelihood(v, o)
             p_o = joint.sum()
             if p_o <= 0:
                 continue
             post = joint / p_o
             if o == SEEN and rule == "zoom1-positive" and closeup[v]:
-                covered = member[: search.placements.n_placements, search.viewpoints.centre[v]]
-                total += p_o * penalty * (1.0 - post[: search.placements.n_placements][covered].sum())
+                covered = member[:, search.viewpoints.centre[v]]
+                total += p_o * penalty * (1.0 - post[covered].sum())
             else:
                 total += p_o * value(post, v, k - 1)
         return total
@@ -165,11 +176,11 @@ def _brute_q(search: SearchModel, planner: RolloutPlanner, belief: np.ndarray, p
     return q(belief, pose, view, left)
 
 
-@settings(max_examples=12, deadline=None)
+@settings(max_examples=16, deadline=None)
 @given(seed=st.integers(0, 10_000), rule=st.sampled_from(["zoom1-positive", "confidence"]),
-       motion=st.sampled_from([0.0, 4.0]))
-def test_tree_values_equal_a_brute_force_expansion_of_the_base_policy(seed: int, rule: str, motion: float) -> None:
-    search = _small(rule, motion)
+       kind=st.sampled_from(["free", "motion cost", "drift"]))
+def test_tree_values_equal_a_brute_force_expansion_of_the_base_policy(seed: int, rule: str, kind: str) -> None:
+    search = _small(rule, 4.0 if kind == "motion cost" else 0.0, drift=kind == "drift")
     planner = RolloutPlanner(search, min_weight=1e-15, max_nodes=10**6, horizon=5)
     rng = np.random.default_rng(seed)
     belief = rng.dirichlet(np.full(search.n_hypotheses, 0.5)) if seed % 2 else search.prior.copy()

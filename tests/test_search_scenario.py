@@ -84,7 +84,7 @@ BAD = {
                               "zoom.2.level: zoom level 1 is defined twice (also at zoom.0)"),
     "even view_blocks": (_set("zoom.1.view_blocks", 4), "zoom.1.view_blocks: view_blocks must be odd"),
     "unknown key": (_set("lattice.colums", 8), "lattice.colums: unknown key (allowed: rows, cols, block_m)"),
-    "unknown top-level table": (_set("camera", {}), "camera: unknown key (allowed: name, discount, lattice"),
+    "unknown top-level table": (_set("camera", {}), "camera: unknown key (allowed: name, description, discount, lattice"),
     "missing required key": (_delete("lattice.rows"), "lattice.rows: required key is missing"),
     "bad literal": (_set("viewpoints.reduction", "some"),
                     "viewpoints.reduction: got 'some' (allowed: 'auto' or 'none')"),

@@ -94,8 +94,8 @@ def test_camera_in_state_motion_costs(seed_declare: SearchModel) -> None:
     p = tab.pomdp
     v = seed_declare.viewpoints.index((2, 4), 1)
     w = seed_declare.viewpoints.index((4, 4), 3)
-    home_state = p.state_index("r0c0o0|home")
-    at_w = p.state_index(f"r0c0o0|{seed_declare.viewpoint_names[w]}")
+    home_state = p.state_index("r0c0o0_at_home")
+    at_w = p.state_index(f"r0c0o0_at_{seed_declare.viewpoint_names[w]}")
     travel = np.linalg.norm(seed_declare.viewpoints.positions_m[v] - seed_declare.home_m)
     assert p.rewards[tab.snapshot_action(v), home_state] == pytest.approx(-1.0 - 2.0 * travel)
     hop = np.linalg.norm(seed_declare.viewpoints.positions_m[v] - seed_declare.viewpoints.positions_m[w])

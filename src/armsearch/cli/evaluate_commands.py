@@ -240,11 +240,43 @@ def _fitting_table(console: Console, metrics: Sequence[PlannerMetrics], referenc
     return metrics_table(metrics, reference, title, compact=True)
 
 
+def _has_clock(metrics: Sequence[PlannerMetrics]) -> bool:
+    """Every planner's records carry the robot clock (runs stored before it have none)."""
+    return all(math.isfinite(m.robot_seconds.mean) for m in metrics)
+
+
+def time_table(metrics: Sequence[PlannerMetrics], reference: str) -> Table:
+    """Robot time per planner: mean seconds to the end of the run (the push included), the object gone
+    first, success by its probabilities, and the paired differences against ``reference`` with the luck
+    removed where the records allow it."""
+    table = Table(title="robot time (simulated clock: decisions, travel, settle, capture, detect, push)",
+                  title_justify="left", box=box.SIMPLE_HEAD)
+    table.add_column("planner", no_wrap=True)
+    for heading in ("robot s\nmean [95% CI]", "gone\nrate", "success\nby probability",
+                    f"Δ robot s vs {reference}\nluck removed [95% CI]", f"Δ success vs {reference}\nby probability"):
+        table.add_column(escape(heading), justify="right")
+    for m in metrics:
+        if m.planner == reference:
+            seconds = success = "reference"
+        else:
+            plain = m.versus.get("robot_seconds")
+            controlled = m.versus_controlled.get("robot_seconds", plain)
+            seconds = "—" if controlled is None else _fmt_interval(controlled, 2, signed=True)
+            by_probability = m.versus_controlled.get("success")
+            success = "—" if by_probability is None else _fmt_interval(by_probability, 3, signed=True)
+        table.add_row(escape(m.planner), escape(_fmt_interval(m.robot_seconds, 2)), f"{m.gone.mean:.3f}",
+                      f"{m.controlled['success'].mean:.3f}", escape(seconds), escape(success))
+    return table
+
+
 def print_report(metrics: Sequence[PlannerMetrics], reference: str, lower_bound: float | None,
                  confidence: float | None, title: str) -> None:
-    """The table, then the information-theoretic lower bound and each planner's ratio to it."""
+    """The table, the robot-time table, then the information-theoretic lower bound and each planner's
+    ratio to it."""
     console = stdout()
     console.print(_fitting_table(console, metrics, reference, title))
+    if _has_clock(metrics):
+        console.print(time_table(metrics, reference))
     if _luck_removed(metrics):
         console.print("luck removed: the same paired difference with each episode's luck (how its observations "
                       "compared with what the belief expected) regressed out; unbiased, and narrower")
@@ -278,9 +310,21 @@ def summary_payload(metrics: Sequence[PlannerMetrics], reference: str, lower_bou
             {"mean": _finite(versus.mean), "ci": _ci(versus), "controlled": _controlled(m.versus_controlled)},
             "snapshots_controlled": _controlled(m.controlled),
             "success_controlled": _controlled(m.controlled, "success"),
+            "robot_seconds_mean": _finite(m.robot_seconds.mean), "robot_seconds_ci": _ci(m.robot_seconds),
+            "robot_seconds_controlled": _controlled(m.controlled, "robot_seconds"),
+            "robot_seconds_vs_reference": _versus(m, "robot_seconds"),
+            "gone_rate": _finite(m.gone.mean),
         }
     return {"planners": planners, "lower_bound_snapshots": _finite(lower_bound), "reference": reference,
             "run_id": run_id, "seed": seed, "episodes": episodes, **extra}
+
+
+def _versus(m: PlannerMetrics, metric: str) -> dict[str, Any] | None:
+    """A paired difference against the reference as ``{"mean", "ci", "controlled"}``, None for the reference."""
+    versus = m.versus.get(metric)
+    if versus is None or not math.isfinite(versus.mean):
+        return None
+    return {"mean": _finite(versus.mean), "ci": _ci(versus), "controlled": _controlled(m.versus_controlled, metric)}
 
 
 def _controlled(intervals: dict[str, Interval], metric: str = "snapshots") -> dict[str, Any] | None:

@@ -58,6 +58,9 @@ t-th observation, T the (random) number of snapshots and D the final declaration
    snapshots with the bound at the success rate it achieved. It counts snapshots only (no travel),
    and it is loose where the best channel cannot be used at every step (the optimum needs the
    belief split between the extreme detection rates in the right proportion every time).
+
+The argument needs a fixed true hypothesis: a drifting object's declaration is about where it is at
+the end, not at the start, so :func:`information_bound` refuses a drifting scenario.
 """
 
 from __future__ import annotations
@@ -157,6 +160,8 @@ def information_bound(search: SearchModel, confidence: float) -> InformationBoun
     if not 0.0 <= confidence <= 1.0:
         raise ModelError(f"confidence (the required probability of a right declaration) must lie in [0, 1], "
                          f"got {confidence}")
+    if not search.is_static:
+        raise ModelError(f"{search.name}: the information bound assumes a static object; this one drifts")
     n = int(np.count_nonzero(search.prior > 0))
     m = max_correct_hypotheses(search)
     h0 = entropy(search.prior)

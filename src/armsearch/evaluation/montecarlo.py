@@ -398,7 +398,8 @@ def evaluate_planners(search: SearchModel, planner_specs: Sequence[PlannerSpecLi
     total)`` is called as chunks finish, counted in planner-episodes. With ``store``, the run is recorded
     first and each chunk is appended in its own transaction as it arrives, so an interrupted evaluation
     keeps every finished chunk. The lower bound is :func:`information_lower_bound` at
-    ``bound_confidence`` (default: the scenario's ``stop.confidence``).
+    ``bound_confidence`` (default: the scenario's ``stop.confidence``); None for a drifting object, which
+    the bound's argument (a fixed true hypothesis) does not cover.
     """
     if episodes < 0:
         raise EvaluationError(f"episodes must be >= 0, got {episodes}")
@@ -421,7 +422,7 @@ def evaluate_planners(search: SearchModel, planner_specs: Sequence[PlannerSpecLi
     toml = scenario.to_toml() if scenario is not None else None
     confidence = bound_confidence if bound_confidence is not None else (
         scenario.stop.confidence if scenario is not None else CONFIDENCE)
-    lower_bound = information_lower_bound(search, confidence)
+    lower_bound = information_lower_bound(search, confidence) if search.is_static else None
     described = [spec.describe() for spec in specs]
     started = time.perf_counter()
     run_id = None

@@ -97,13 +97,16 @@ class Successors:
     ends: np.ndarray
     modes: np.ndarray | None
     viewpoints: np.ndarray | None = None
+    #: a drifting object's belief at each viewpoint's picture, (n, V or k, H); None when it is static
+    at_pictures: np.ndarray | None = None
 
     def select(self, viewpoints: np.ndarray) -> Successors:
         """The columns ``viewpoints`` (n, k) of every row (of successors over all viewpoints)."""
         rows = np.arange(self.beliefs.shape[0])[:, None]
         modes = None if self.modes is None else self.modes[rows, viewpoints]
+        pictures = None if self.at_pictures is None else self.at_pictures[rows, viewpoints]
         return Successors(self.beliefs, self.poses, self.probabilities[rows, viewpoints],
-                          self.ends[rows, viewpoints], modes, viewpoints)
+                          self.ends[rows, viewpoints], modes, viewpoints, pictures)
 
 
 @dataclass(frozen=True, eq=False)
@@ -220,12 +223,14 @@ class EndValues:
 
     @staticmethod
     def _block_groups(search: SearchModel) -> sp.csr_array:
-        """G (H, N + 1): a placement belongs to the blocks it covers, absent to the last group."""
-        member = sp.coo_array(search.placements.membership)
-        n_p, n_b = member.shape
-        rows = np.concatenate([member.row, [n_p]])
-        cols = np.concatenate([member.col, [n_b]])
-        return sp.csr_array((np.ones(rows.size), (rows, cols)), shape=(n_p + 1, n_b + 1))
+        """G (H, D): a hypothesis belongs to the blocks it covers, absent (and gone) to groups of their own,
+        in the order of ``search.declaration_names``."""
+        member = sp.coo_array(search.hypothesis_blocks)
+        n_h, n_b = member.shape
+        ends = [search.absent_index] + ([] if search.gone_index is None else [search.gone_index])
+        rows = np.concatenate([member.row, ends])
+        cols = np.concatenate([member.col, n_b + np.arange(len(ends))])
+        return sp.csr_array((np.ones(rows.size), (rows, cols)), shape=(n_h, n_b + len(ends)))
 
     @staticmethod
     def _pattern(d: sp.csr_array, groups: sp.csr_array) -> tuple[sp.csr_array, sp.csr_array]:
@@ -259,10 +264,12 @@ class EndValues:
         return self.alpha * b.sum(axis=1) + self.beta * top, best
 
     def snapshot_rewards(self, beliefs: np.ndarray, poses: np.ndarray) -> np.ndarray:
-        """R(b, p, v) for every viewpoint, (n, V): -snapshot - motion, plus correct * max_h b(h) (mode)."""
+        """R(b, p, v) for every viewpoint, (n, V): -snapshot - motion - time, plus correct * max_h b(h) (mode)."""
         b = np.asarray(beliefs, dtype=float)
         rewards = np.full((b.shape[0], self.n_viewpoints), -self.snapshot_cost)
-        if self.motion > 0:
+        if self.search.time_cost_per_s > 0:
+            rewards = -self.search.action_costs(np.atleast_1d(np.asarray(poses)))
+        elif self.motion > 0:
             start = self.pose_m[np.asarray(poses) + 1]
             rewards -= self.motion * np.linalg.norm(self.viewpoint_m[None, :, :] - start[:, None, :], axis=2)
         if self.mode_weight:
@@ -288,9 +295,10 @@ class EndValues:
         return self._successors(layers.beliefs, poses, layers.excess, layers.masses, layers.inside)
 
     def children(self, layers: Layers, rows: np.ndarray, viewpoints: np.ndarray,
-                 observations: np.ndarray) -> tuple[np.ndarray, Layers]:
+                 observations: np.ndarray, poses: np.ndarray | None = None) -> tuple[np.ndarray, Layers]:
         """``(P(o | b, v), layers of b^{v,o})`` for row ``rows[j]``, viewpoint ``viewpoints[j]`` and
-        observation ``observations[j]``, every j; each updated locally.
+        observation ``observations[j]``, every j; each updated locally (``poses``, the rows' camera
+        poses, matter only for a drifting object).
 
         b' = s b + delta with s = c_o / P(o | b, v) and delta nonzero on view v's hypotheses J only, so
         D b' = s D b + D[:, J] delta, m' = s m + G[J]^T delta, and ``inside`` is s times the parent's
@@ -452,6 +460,54 @@ class EndValues:
         return out
 
 
+class DriftingEndValues(EndValues):
+    """:class:`EndValues` of a drifting object: the one-step layer of each node is computed explicitly from
+    its belief predicted to every viewpoint's picture (:meth:`SearchModel.predicted_at`), O(V H) per node,
+    since a drift moves every hypothesis and the local updates of the static object do not apply."""
+
+    def __init__(self, search: SearchModel) -> None:
+        super().__init__(search)
+        seen = search.seen_excess.toarray() + self.false_alarm  # (V, H)
+        self._likelihood = np.stack([seen, 1.0 - seen], axis=1)  # (V, 2, H)
+
+    def layer(self, belief: np.ndarray) -> Layers:
+        b = np.asarray(belief, dtype=float)[None, :]
+        return Layers(b, np.zeros((1, 0)), self.masses(b), np.zeros((1, 0, 2)), b.sum(axis=1))
+
+    def successors(self, beliefs: np.ndarray, poses: np.ndarray) -> Successors:
+        b = np.atleast_2d(np.asarray(beliefs, dtype=float))
+        return self.layers_successors(Layers(b, np.zeros((b.shape[0], 0)), self.masses(b),
+                                             np.zeros((b.shape[0], 0, 2)), b.sum(axis=1)), poses)
+
+    def layers_successors(self, layers: Layers, poses: np.ndarray) -> Successors:
+        n, n_v = layers.size, self.n_viewpoints
+        pictures = np.stack([self.search.predicted_at(b, int(p)) for b, p in zip(layers.beliefs, poses,
+                                                                                  strict=True)])  # (n, V, H)
+        joint = pictures[:, :, None, :] * self._likelihood[None]  # (n, V, 2, H)
+        probabilities = joint.sum(axis=3)
+        posteriors = joint / np.maximum(probabilities, 1e-300)[..., None]
+        values, _ = self.values(posteriors.reshape(n * n_v * 2, -1))
+        ends = probabilities * values.reshape(n, n_v, 2)
+        modes = probabilities * posteriors.max(axis=3) if self.groups is None else None
+        return Successors(layers.beliefs, np.asarray(poses), probabilities, ends, modes, None, pictures)
+
+    def children(self, layers: Layers, rows: np.ndarray, viewpoints: np.ndarray,
+                 observations: np.ndarray, poses: np.ndarray | None = None) -> tuple[np.ndarray, Layers]:
+        if poses is None:
+            raise ModelError("the children of a drifting object's nodes need their camera poses")
+        search = self.search
+        poses = np.asarray(poses)[rows]
+        predicted = search.predict(layers.beliefs[rows], search.pair_interval_s(poses, viewpoints))
+        joint = predicted * self._likelihood[viewpoints, observations]
+        probabilities = joint.sum(axis=1)
+        if np.any(~(probabilities > IMPOSSIBLE_BELOW)):
+            raise ModelError("a snapshot of the lookahead tree cannot observe what it expands (probability 0)")
+        beliefs = joint / probabilities[:, None]
+        m = len(rows)
+        return probabilities, Layers(beliefs, np.zeros((m, 0)), self.masses(beliefs), np.zeros((m, 0, 2)),
+                                     np.ones(m))
+
+
 def _ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
     """Concatenated ``arange(start, start + count)`` for every pair, vectorized."""
     counts = np.asarray(counts, dtype=np.int64)
@@ -532,9 +588,14 @@ class EndLeaf:
     def __init__(self, ends: EndValues) -> None:
         self.ends = ends
         search = ends.search
-        self.blind = -ends.snapshot_cost / (1.0 - ends.gamma) if search.reward_kind == "declare" else None
+        views = np.arange(search.n_viewpoints)
+        # repeating a snapshot costs its snapshot and time costs, after the first move to it
+        repeat = float(np.min(search.action_costs(views)[views, views])) if search.time_cost_per_s else \
+            ends.snapshot_cost
+        self.blind = -repeat / (1.0 - ends.gamma) if search.reward_kind == "declare" else None
         # from home the first snapshot also pays the shortest move (0 once at a viewpoint)
-        self.home_move = ends.motion * float(np.min(search.travel_m(HOME, np.arange(search.n_viewpoints))))
+        self.home_move = (float(np.min(search.action_costs(HOME))) - repeat if search.time_cost_per_s else
+                          ends.motion * float(np.min(search.travel_m(HOME, views))))
 
     def values(self, beliefs: np.ndarray, poses: np.ndarray) -> np.ndarray:
         value, _ = self.ends.values(np.atleast_2d(beliefs))
@@ -557,7 +618,8 @@ class ModeUpperBound:
 
         U(b) = max( F(b), -snapshot + correct sum_t gamma^t min(1, rho^t max_h b(h)) ).
 
-    Declare reward: U(b) = max(F(b), -snapshot + gamma max(correct, wrong, 0)).
+    Declare reward: U(b) = max(F(b), -snapshot + gamma max(correct, wrong, 0)). A drift can merge
+    hypotheses, so for a drifting object the mode bound uses max_h b(h) <= sum_h b(h) throughout.
     """
 
     is_lower_bound = False
@@ -565,6 +627,7 @@ class ModeUpperBound:
     def __init__(self, ends: EndValues) -> None:
         self.ends = ends
         search = ends.search
+        self.drifting = not search.is_static
         self.kind = search.reward_kind
         self.correct = float(search.declare_correct)
         self.cost = ends.snapshot_cost
@@ -603,7 +666,8 @@ class ModeUpperBound:
         b = np.atleast_2d(np.asarray(beliefs, dtype=float))
         value, _ = self.ends.values(b)
         if self.kind == "mode":
-            more = -self.cost + self.correct * self._discounted_modes(b.sum(axis=1), b.max(axis=1))
+            mode = b.sum(axis=1) if self.drifting else b.max(axis=1)
+            more = -self.cost + self.correct * self._discounted_modes(b.sum(axis=1), mode)
         else:
             more = np.full(b.shape[0], -self.cost + self.gamma * self.best_end)
         return np.maximum(value, more)
@@ -612,7 +676,8 @@ class ModeUpperBound:
         p = successors.probabilities
         if self.kind == "mode":
             assert successors.modes is not None
-            more = -self.cost * p + self.correct * self._discounted_modes(p, successors.modes)
+            mode = p if self.drifting else successors.modes
+            more = -self.cost * p + self.correct * self._discounted_modes(p, mode)
         else:
             more = (-self.cost + self.gamma * self.best_end) * p
         return np.maximum(successors.ends, more)
@@ -683,7 +748,8 @@ class PolicyLeaf:
         every = np.arange(self._likelihood.shape[0])
         for i, b in enumerate(successors.beliefs):
             views = every if successors.viewpoints is None else successors.viewpoints[i]
-            joint = self._likelihood[views] * b[None, None, :]  # P(o | h, v) b(h), (k, 2, H)
+            at_picture = b[None, None, :] if successors.at_pictures is None else successors.at_pictures[i][:, None, :]
+            joint = self._likelihood[views] * at_picture  # P(o | h, v) b(h), (k, 2, H)
             if self.in_state:
                 out[i] = np.max(np.einsum("voh,kvh->vok", joint, self._blocks[:, 1 + views, :]), axis=2)
             else:
@@ -804,7 +870,7 @@ class LookaheadPlanner:
         if time_budget_s is not None and not time_budget_s > 0:
             raise ModelError(f"lookahead time_budget_s must be > 0 seconds (or None), got {time_budget_s}")
         self.search = search
-        self.ends = EndValues(search)
+        self.ends = EndValues(search) if search.is_static else DriftingEndValues(search)
         self.depth = depth
         self.width = width
         self.expansions = expansions
@@ -813,7 +879,8 @@ class LookaheadPlanner:
         self.upper: LeafEvaluator = upper if upper is not None else ModeUpperBound(self.ends)
         levels = search.viewpoints.level
         self._zooms = [np.flatnonzero(levels == z) for z in np.unique(levels)]
-        self._chunk = max(1, min(256, SCORE_CHUNK // max(1, search.n_viewpoints)))
+        per_node = search.n_viewpoints * (1 if search.is_static else 4 * search.n_hypotheses)
+        self._chunk = max(1, min(256, SCORE_CHUNK // max(1, per_node)))
         rule = search.scenario.stop.rule if search.scenario is not None else "zoom1-positive"
         self.stop_rule = bool(stop_rule) and rule == "zoom1-positive"
         #: viewpoints whose positive ends the search (the lowest zoom level under the zoom1-positive rule)
@@ -904,7 +971,7 @@ class LookaheadPlanner:
             if deadline is not None and time.perf_counter() > deadline:
                 return None
             part = slice(lo, lo + self._chunk)
-            _, layers = self.ends.children(last.layers, parents[part], viewpoints[part], obs[part])
+            _, layers = self.ends.children(last.layers, parents[part], viewpoints[part], obs[part], last.poses)
             parts.append(self._score(layers, viewpoints[part], keep=keep))
         return _concatenate(parts)
 

@@ -266,7 +266,9 @@ class RolloutPlanner:
             if beliefs.shape[0] == 0:
                 break
             if depth == steps_left:  # the budget ends every search left (a moving object is not pushed then)
-                failed = self._declared_wrong(beliefs) if search.is_static else np.ones(weights.size)
+                failed = self._declared_wrong(beliefs)
+                if not search.is_static:
+                    failed = np.where(self._rule_ends(beliefs), failed, 1.0)
                 np.add.at(total, roots, weights * self.wrong_penalty * failed)
                 break
             scores = self._base_scores(beliefs, poses)

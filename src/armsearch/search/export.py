@@ -7,7 +7,9 @@ belief, which no ``.pomdp`` or POMDPX file can hold.
 * POMDPX: the camera-in-state form with the camera pose as a fully observed variable ``camera`` and
   the hypothesis as the hidden variable ``target`` (mixed observability, as APPL SARSOP exploits).
   A factored state space is a full product, so the terminal value ``done`` of ``target`` exists at
-  every camera pose (all absorbing with zero reward: the values are those of the flat form).
+  every camera pose (all absorbing with zero reward: the values are those of the flat form). A
+  drifting object's ``target`` moves over the interval from the previous camera pose (so the next
+  target depends on the camera and the target), as in the flat form.
 """
 
 from __future__ import annotations
@@ -55,7 +57,10 @@ def factored_camera_in_state(search: SearchModel) -> tuple[TabularPOMDP, StateFa
     def deterministic(targets: np.ndarray) -> sp.csr_array:
         return sp.csr_array((np.ones(n_s), targets, np.arange(n_s + 1)), shape=(n_s, n_s))
 
-    transitions = [deterministic((v + 1) * n_y + y_of) for v in range(n_v)]
+    if search.is_static:
+        transitions = [deterministic((v + 1) * n_y + y_of) for v in range(n_v)]
+    else:
+        transitions = [_drifting(search, v, n_y, n_x) for v in range(n_v)]
     transitions += [deterministic(x_of * n_y + done)] * len(finals)
 
     seen = search.seen_excess.toarray()[:, :n_h] + search.detection.false_alarm  # (V, H)
@@ -73,12 +78,26 @@ def factored_camera_in_state(search: SearchModel) -> tuple[TabularPOMDP, StateFa
     initial[:n_h] = search.prior  # x = home
     pose_names = ("home", *search.viewpoint_names)
     hidden_names = (*search.hypothesis_names, DONE)
-    states = tuple(f"{hidden_names[y]}|{pose_names[x]}" for x, y in zip(x_of, y_of, strict=True))
+    states = tuple(f"{hidden_names[y]}_at_{pose_names[x]}" for x, y in zip(x_of, y_of, strict=True))
     model = TabularPOMDP.from_arrays(states, search.viewpoint_names + finals, OBSERVATIONS, transitions,
                                      observation_probs, rewards, search.discount, initial,
                                      name=f"{search.name} (camera as observed variable)")
     factors = StateFactors("camera", pose_names, "target", hidden_names, np.column_stack([x_of, y_of]))
     return model, factors
+
+
+def _drifting(search: SearchModel, viewpoint: int, n_y: int, n_x: int) -> sp.csr_array:
+    """T of snapshot ``viewpoint`` over (camera x, target y): x' = the viewpoint, y' the drift of y over the
+    interval from camera x (``done`` stays ``done``)."""
+    n_h, done = search.n_hypotheses, n_y - 1
+    camera, row, col, value = search.motion.transition_entries(search.interval_s(np.arange(-1, search.n_viewpoints))
+                                                               [:, viewpoint])
+    x = np.arange(n_x)
+    rows = np.concatenate([camera * n_y + row, x * n_y + done])
+    cols = np.concatenate([(viewpoint + 1) * n_y + col, np.full(n_x, (viewpoint + 1) * n_y + done)])
+    values = np.concatenate([value, np.ones(n_x)])
+    assert n_h == done
+    return sp.csr_array((values, (rows, cols)), shape=(n_x * n_y, n_x * n_y))
 
 
 def export_scenario(search: SearchModel, path: str | Path, file_format: ExportFormat) -> TabularPOMDP:

@@ -304,25 +304,34 @@ class Motion:
         out[:, : self.n_live] = acc
         return out
 
-    def transition_matrix(self, seconds: float) -> sp.csr_array:
-        """T[h, h'] = P(h' after ``seconds`` | h), sparse (H, H); the identity when static."""
-        n = self.n_hypotheses
+    def transition_entries(self, seconds: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The nonzeros of the transition matrices of several drifts at once: ``(matrix, row, col, value)``
+        with ``matrix`` the index into ``seconds``; duplicates (two moves to the same hypothesis) are
+        separate entries, to be summed (as scipy does when it builds a matrix from them)."""
+        sec = np.atleast_1d(np.asarray(seconds, dtype=float))
+        n = sec.size
+        ends = np.array([self.absent_index] + ([] if self.is_static else [self.n_live + 1]))
         if self.is_static:
-            return sp.csr_array(sp.identity(n, format="csr"))
-        offsets, weights = self.moves(np.array([seconds]))  # (M, 1, K)
+            live = np.arange(self.n_live)
+            rows = np.tile(np.concatenate([live, ends]), n)
+            return np.repeat(np.arange(n), rows.size // max(n, 1)), rows, rows.copy(), np.ones(rows.size)
+        offsets, weights = self.moves(sec)  # (M, n, K)
         live = np.arange(self.n_live)
         k = self.speed[live]
-        rows, cols, data = [], [], []
-        for m in range(offsets.shape[0]):
-            rows.append(live)
-            cols.append(self._targets(live, offsets[m, 0, k]))
-            data.append(weights[m, 0, k])
-        rows += [np.array([self.absent_index, self.n_live + 1])]
-        cols += [np.array([self.absent_index, self.n_live + 1])]
-        data += [np.ones(2)]
-        row, col, value = np.concatenate(rows), np.concatenate(cols), np.concatenate(data)
-        keep = value > 0
-        return sp.csr_array((value[keep], (row[keep], col[keep])), shape=(n, n))
+        targets = self._targets(live[None, None, :], offsets[:, :, k])  # (M, n, L)
+        values = weights[:, :, k]
+        matrix = np.broadcast_to(np.arange(n)[None, :, None], targets.shape)
+        rows = np.broadcast_to(live[None, None, :], targets.shape)
+        keep = values > 0
+        end_matrix = np.repeat(np.arange(n), ends.size)
+        end_rows = np.tile(ends, n)
+        return (np.concatenate([matrix[keep], end_matrix]), np.concatenate([rows[keep], end_rows]),
+                np.concatenate([targets[keep], end_rows]), np.concatenate([values[keep], np.ones(end_rows.size)]))
+
+    def transition_matrix(self, seconds: float) -> sp.csr_array:
+        """T[h, h'] = P(h' after ``seconds`` | h), sparse (H, H); the identity when static."""
+        _, row, col, value = self.transition_entries(np.array([seconds]))
+        return sp.csr_array((value, (row, col)), shape=(self.n_hypotheses, self.n_hypotheses))
 
     def sample(self, hypotheses: int | np.ndarray, seconds: float | np.ndarray,
                uniforms: float | np.ndarray) -> int | np.ndarray:

@@ -2,7 +2,8 @@
 
 The formulation follows the costs (Silaghi and Zheng, section 4.1): with no motion cost the camera
 pose can live in the action (states = placements + absent + done); once arm motion costs something
-the pose must be in the state ([B_i, C_j, Z_k]).
+(metres or seconds of travel) or the object drifts (by how long the camera travels) the pose must be
+in the state ([B_i, C_j, Z_k]).
 """
 
 from __future__ import annotations
@@ -26,13 +27,26 @@ from armsearch.solvers.base import Budget, ProgressCallback, SolverResult
 FormulationChoice = Literal["auto", "camera-in-action", "camera-in-state"]
 
 
+def needs_camera_in_state(search: SearchModel) -> str | None:
+    """Why the camera pose must be in the state (a travel cost, a time cost, a drifting object), or None."""
+    if search.motion_cost_per_m > 0:
+        return (f"costs.motion_per_m = {search.motion_cost_per_m:g}: the camera-in-action formulation cannot charge "
+                "motion")
+    if search.time_cost_per_s > 0:
+        return (f"costs.time_per_s = {search.time_cost_per_s:g}: the camera-in-action formulation cannot time the "
+                "camera's travel")
+    if not search.is_static:
+        return "the object drifts by how long the camera travels, which the camera-in-action formulation cannot see"
+    return None
+
+
 def choose_formulation(search: SearchModel, requested: FormulationChoice = "auto") -> Formulation:
-    """``auto``: camera in the action when motion is free, in the state when it has a cost."""
+    """``auto``: camera in the action when motion is free, in the state when travel costs or moves the object."""
+    reason = needs_camera_in_state(search)
     if requested == "auto":
-        return "camera-in-state" if search.motion_cost_per_m > 0 else "camera-in-action"
-    if requested == "camera-in-action" and search.motion_cost_per_m > 0:
-        raise ModelError(f"costs.motion_per_m = {search.motion_cost_per_m:g}: the camera-in-action formulation "
-                         "cannot charge motion; use --formulation camera-in-state (or auto)")
+        return "camera-in-state" if reason else "camera-in-action"
+    if requested == "camera-in-action" and reason:
+        raise ModelError(f"{reason}; use --formulation camera-in-state (or auto)")
     return requested
 
 
@@ -65,7 +79,8 @@ class ScenarioPolicy:
         return self.policy.action(self.state_belief(belief, pose))
 
     def lookahead_values(self, belief: np.ndarray, pose: int = HOME) -> np.ndarray:
-        """Q(b, a) = R(b, a) + gamma sum_o P(o | b, a) V(b^{a,o}) for every tabular action, shape (A,).
+        """Q(b, a) = R(b, a) + gamma sum_o P(o | b_a, a) V(b_a^{a,o}) for every tabular action, shape (A,)
+        (b_a: the belief at the picture of snapshot a, after the drift from ``pose``).
 
         V is the policy's own value function max_k alpha_k . b; a final action (stop, declare) leads
         to ``done``, worth 0. Acting greedily on Q is the alpha-vector policy wherever its vectors
@@ -73,10 +88,15 @@ class ScenarioPolicy:
         """
         tab, search = self.tabular, self.search
         rewards = tab.pomdp.immediate_rewards(self.state_belief(belief, pose))[0]
-        seen = search.seen_probabilities(belief)  # P(O1 | b, v), (V,)
         likelihood_seen = self._seen_likelihood  # (V, H)
-        joint = np.stack([belief * likelihood_seen, belief * (1.0 - likelihood_seen)], axis=1)  # (V, 2, H)
-        probabilities = np.stack([seen, 1.0 - seen], axis=1)  # (V, 2)
+        if search.is_static:
+            seen = search.seen_probabilities(belief)  # P(O1 | b, v), (V,)
+            joint = np.stack([belief * likelihood_seen, belief * (1.0 - likelihood_seen)], axis=1)  # (V, 2, H)
+            probabilities = np.stack([seen, 1.0 - seen], axis=1)  # (V, 2)
+        else:  # the object drifts until each viewpoint's picture
+            at_picture = search.predicted_at(belief, pose)  # (V, H)
+            joint = np.stack([at_picture * likelihood_seen, at_picture * (1.0 - likelihood_seen)], axis=1)
+            probabilities = joint.sum(axis=2)
         posteriors = np.divide(joint, probabilities[..., None], out=np.zeros_like(joint),
                                where=probabilities[..., None] > 0)
         future = self._posterior_values(posteriors)  # (V, 2)

@@ -4,16 +4,20 @@ Objects", section 4.1, as generic :class:`armsearch.pomdp.TabularPOMDP` models.
 (a) Camera pose in the action (equations 1-2): S = hypotheses (placements + absent), A = snapshot
     viewpoints, O = {O1, O2}. Transitions are the identity (the object is static). The pose is not
     in the state, so a motion cost cannot be charged: :func:`camera_in_action` refuses a scenario with
-    ``motion_per_m > 0`` unless told to drop it.
+    ``motion_per_m > 0`` unless told to drop it. Nor can the drift of a moving object be timed (it
+    depends on the camera's travel): given ``interval_s``, every snapshot is taken to last that long,
+    T = the drift of ``interval_s`` for every snapshot (and its time cost is charged alike).
 (b) Camera pose in the state (equations 3-4): S = [hypothesis, pose] for every pose in
     {home} + viewpoints, index ``s = pose * H + h`` with pose 0 = home and pose 1 + v = viewpoint v;
-    snapshot v moves the camera to v, so T((h, p) -> (h, v)) = 1. O(o | (h, v)) = L[v][o](h): the
+    snapshot v moves the camera to v, so T((h, p) -> (h, v)) = 1 for a static object, and
+    T((h, p) -> (h', v)) = T_drift(interval(p, v))[h, h'] for a drifting one (the object moves over
+    the interval between the pictures, :meth:`SearchModel.interval_s`). O(o | (h, v)) = L[v][o](h): the
     observation depends on the end state only, as in the paper's P(O | [B_i, C_j, Z_k]). At the home
     pose (never an end state) O2 is emitted deterministically. The initial belief is the prior at the
     home pose ("the initial belief distributes the probability weight ... among the states with C and
     Z corresponding to the current position of the camera"). The home pose is ``viewpoints.home_m`` or
     the table centre at the highest zoom height; motion cost is ``motion_per_m`` times the 3-D
-    straight-line distance between camera positions.
+    straight-line distance between camera positions; the time cost is ``time_per_s`` times the interval.
 
 Rewards and stopping. Every snapshot pays ``-snapshot`` (and ``-motion_per_m`` per metre in (b)).
 A search ends with a final action that moves to an absorbing, zero-reward, terminal state ``done``
@@ -133,13 +137,24 @@ def _map_matrix(targets: np.ndarray) -> sp.csr_array:
     return sp.csr_array((np.ones(n), targets.astype(np.int64), np.arange(n + 1)), shape=(n, n))
 
 
-def camera_in_action(search: SearchModel, *, ignore_motion_cost: bool = False,
+def camera_in_action(search: SearchModel, *, ignore_motion_cost: bool = False, interval_s: float | None = None,
                      max_entries: int = MAX_TABULAR_ENTRIES) -> TabularSearch:
-    """Formulation (a): states are hypotheses (+ ``done``), actions are snapshots (+ declarations)."""
+    """Formulation (a): states are hypotheses (+ ``done``), actions are snapshots (+ declarations).
+
+    A drifting object needs ``interval_s``: the seconds every snapshot is taken to last (there is no camera
+    pose to time the travel from)."""
     if search.motion_cost_per_m > 0 and not ignore_motion_cost:
         raise ModelError(f"{search.name}: costs.motion_per_m = {search.motion_cost_per_m:g}, but the camera-in-"
                          "action formulation has no camera pose in the state to charge motion from; use "
                          "camera_in_state, set motion_per_m = 0, or pass ignore_motion_cost=True")
+    if search.time_cost_per_s > 0 and interval_s is None:
+        raise ModelError(f"{search.name}: costs.time_per_s = {search.time_cost_per_s:g} prices the seconds of each "
+                         "snapshot, which depend on the camera's travel, which the camera-in-action formulation cannot "
+                         "see; use camera_in_state, or pass interval_s to time every snapshot alike")
+    if not search.is_static and interval_s is None:
+        raise ModelError(f"{search.name}: the object drifts, and how far depends on the camera's travel, which the "
+                         "camera-in-action formulation cannot see; use camera_in_state (formulation auto picks it), "
+                         "or pass interval_s to time every snapshot alike")
     n_h, n_v = search.n_hypotheses, search.n_viewpoints
     n_s = n_h + 1
     names, viewpoint_of_action, declaration_of_action = _actions(search)
@@ -155,8 +170,13 @@ def camera_in_action(search: SearchModel, *, ignore_motion_cost: bool = False,
 
     rewards = np.zeros((n_a, n_s))
     rewards[:n_v, :n_h] = -search.snapshot_cost
-    identity = sp.csr_array(sp.identity(n_s, format="csr"))
-    transitions = [identity] * n_v + [_map_matrix(np.full(n_s, done))] * (n_a - n_v)
+    if interval_s is None:
+        snapshot_transition = sp.csr_array(sp.identity(n_s, format="csr"))
+    else:
+        rewards[:n_v, :n_h] -= search.time_cost_per_s * float(interval_s)
+        drift = search.motion.transition_matrix(float(interval_s))
+        snapshot_transition = sp.csr_array(sp.block_diag([drift, sp.identity(1)], format="csr"))
+    transitions = [snapshot_transition] * n_v + [_map_matrix(np.full(n_s, done))] * (n_a - n_v)
     hypothesis = np.concatenate([np.arange(n_h), [-1]]).astype(np.int64)
     belief_rewards = _final_rewards(search, rewards, hypothesis, n_v)
     initial = np.zeros(n_s)
@@ -170,8 +190,33 @@ def camera_in_action(search: SearchModel, *, ignore_motion_cost: bool = False,
                          viewpoint_of_action, declaration_of_action, done)
 
 
+#: Most nonzeros the drift transitions of a camera-in-state model may hold (V actions x (V + 1) poses).
+MAX_TRANSITION_ENTRIES = 20_000_000
+
+
+def _drift_transitions(search: SearchModel, hypothesis: np.ndarray, done: int) -> list[sp.csr_array]:
+    """T of each snapshot action over [hypothesis, pose] states: the drift over the interval from each pose."""
+    n_h, n_v = search.n_hypotheses, search.n_viewpoints
+    n_s = hypothesis.size
+    intervals = search.interval_s(np.arange(-1, n_v))  # (V + 1 poses, V)
+    moves = 6 if search.motion.slip > 0 else 2
+    if n_v * (n_v + 1) * search.motion.n_live * moves > MAX_TRANSITION_ENTRIES:
+        raise ModelError(f"{search.name}: the camera-in-state model's drift would hold about "
+                         f"{n_v * (n_v + 1) * search.motion.n_live * moves:,} transition entries (limit "
+                         f"{MAX_TRANSITION_ENTRIES:,}); use the structured SearchModel (the online planners), a "
+                         "smaller lattice or fewer speeds")
+    out = []
+    for v in range(n_v):  # one sparse matrix per action, its V + 1 pose blocks built at once
+        pose, row, col, value = search.motion.transition_entries(intervals[:, v])
+        rows = np.concatenate([pose * n_h + row, [done]])
+        cols = np.concatenate([(v + 1) * n_h + col, [done]])
+        out.append(sp.csr_array((np.concatenate([value, [1.0]]), (rows, cols)), shape=(n_s, n_s)))
+    return out
+
+
 def camera_in_state(search: SearchModel, *, max_entries: int = MAX_TABULAR_ENTRIES) -> TabularSearch:
-    """Formulation (b): states are [hypothesis, camera pose] (+ ``done``), snapshots move the camera."""
+    """Formulation (b): states are [hypothesis, camera pose] (+ ``done``), snapshots move the camera (and the
+    object drifts over each interval)."""
     n_h, n_v = search.n_hypotheses, search.n_viewpoints
     n_poses = n_v + 1
     n_s = n_h * n_poses + 1
@@ -195,15 +240,18 @@ def camera_in_state(search: SearchModel, *, max_entries: int = MAX_TABULAR_ENTRI
     rewards = np.zeros((n_a, n_s))
     snapshot = search.snapshot_rewards()  # (V + 1, V), row 0 = home
     rewards[:n_v, live] = snapshot[pose[live] + 1].T
-    transitions = []
-    for v in range(n_v):  # one deterministic map per action, each built vectorized
-        targets = np.where(live, (v + 1) * n_h + hypothesis, done)
-        transitions.append(_map_matrix(targets))
+    if search.is_static:
+        transitions = []
+        for v in range(n_v):  # one deterministic map per action, each built vectorized
+            targets = np.where(live, (v + 1) * n_h + hypothesis, done)
+            transitions.append(_map_matrix(targets))
+    else:
+        transitions = _drift_transitions(search, hypothesis, done)
     transitions += [_map_matrix(np.full(n_s, done))] * (n_a - n_v)
     belief_rewards = _final_rewards(search, rewards, hypothesis, n_v)
     hyp_names = search.hypothesis_names
     pose_names = ("home", *search.viewpoint_names)
-    states = tuple(f"{hyp_names[h]}|{pose_names[p + 1]}" for h, p in zip(hypothesis[live], pose[live], strict=True))
+    states = tuple(f"{hyp_names[h]}_at_{pose_names[p + 1]}" for h, p in zip(hypothesis[live], pose[live], strict=True))
     initial = np.zeros(n_s)
     initial[:n_h] = search.prior  # pose 0 = home
     terminal = np.zeros(n_s, dtype=bool)
