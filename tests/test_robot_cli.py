@@ -61,12 +61,13 @@ def test_run_pybullet_localizes_reaches_logs_and_animates(tmp_path: Path) -> Non
                                  "--json"])
     assert result.exit_code == 0, result.output
     summary = last_json(result.stdout)
-    assert set(summary) == MODEL_KEYS | {"reached", "removed_viewpoints"}
+    assert set(summary) == MODEL_KEYS | {"reached", "removed_viewpoints", "contact_s"}
     assert summary["localized"] and summary["correct"] and summary["reached"] is True
     assert summary["faults"] == 0 and summary["removed_viewpoints"] == []
+    assert summary["robot_seconds"] == pytest.approx(summary["contact_s"]) and summary["contact_s"] > 0
     assert "step  block  zoom" in result.stdout and "contact" in result.stdout
     frames = iio.imread(gif, index=None)
-    assert frames.shape[0] == summary["snapshots"] + 1
+    assert frames.shape[0] == summary["snapshots"] + 2  # the start, one per snapshot, the push
     log = RunLog(db)
     (run,) = log.runs()
     assert run["status"] == "done" and run["reached"] is True and run["planner"] == "greedy" and run["seed"] == 7
@@ -231,3 +232,63 @@ def test_fit_refuses_to_overwrite_without_force_and_names_missing_files(tmp_path
 def test_calibrate_help_lists_collect_and_fit() -> None:
     result = runner.invoke(app, ["calibrate", "--help"])
     assert result.exit_code == 0 and "collect" in result.stdout and "fit" in result.stdout
+
+
+# ---------------------------------------------------------------------------- moving targets
+
+
+@pytest.mark.slow
+def test_calibrate_collect_and_fit_the_coupler_pin(tmp_path: Path) -> None:
+    """The railway world's painted pin head is calibrated like the box: every (zoom, distance) cell of the
+    coupler filled (the samples its collection scheme needs), and the fit loads into the scenario."""
+    _needs_world()
+    from armsearch.robot.calibration import samples_needed
+    from armsearch.search.scenario import builtin_scenario
+
+    coupler = builtin_scenario("coupler")
+    db, output = tmp_path / "pin.db", tmp_path / "detection.toml"
+    samples = samples_needed(SearchModel.from_scenario(coupler))
+    collected = runner.invoke(app, ["calibrate", "collect", "coupler", "--samples", str(samples), "--pixels", "48",
+                                    "--out", str(db), "--json"])
+    assert collected.exit_code == 0, collected.output
+    assert last_json(collected.stdout)["stored"] == samples and "coupler/pybullet-48px" in collected.stdout
+    fitted = runner.invoke(app, ["calibrate", "fit", str(db), "-o", str(output), "--no-plot", "--json"])
+    assert fitted.exit_code == 0, fitted.output
+    info = last_json(fitted.stdout)
+    assert sorted(info["curves"]) == ["1", "2", "3"] and info["false_alarm"]["mean"] < 0.1
+    assert all(step["mean"] > 0.85 for level in info["curves"].values() for step in level)
+    data = coupler.model_dump(exclude_none=True)
+    data["detection"] = {"model": output.name}
+    loaded = scenario_from_dict(data, "test", base_dir=tmp_path)
+    assert loaded.detection.false_alarm == pytest.approx(info["false_alarm"]["mean"])
+
+
+def test_calibrate_timing_fits_the_arm_and_prints_a_timing_table(tmp_path: Path) -> None:
+    _needs_world()
+    import tomllib
+
+    from armsearch.search.scenario import builtin_scenario
+
+    result = runner.invoke(app, ["calibrate", "timing", "coupler", "--episodes", "3", "--json"])
+    assert result.exit_code == 0, result.output
+    info = last_json(result.stdout)
+    assert info["moves"] > 3 and info["camera_speed_m_s"] > 0 and info["settle_s"] > 0 and info["arm_mean_s"] > 0
+    table = tomllib.loads(result.stdout[result.stdout.index("[timing]"): result.stdout.rindex("{")])
+    data = builtin_scenario("coupler").model_dump(exclude_none=True) | table
+    scenario = scenario_from_dict(data, "test")
+    assert scenario.timing.camera_speed_m_s == pytest.approx(info["camera_speed_m_s"], rel=1e-3)
+    bad = runner.invoke(app, ["calibrate", "timing", "coupler", "--episodes", "0"])
+    assert bad.exit_code == 2 and "--episodes 0" in bad.stderr
+
+
+@pytest.mark.slow
+def test_run_a_moving_scenario_on_the_arm_reports_robot_seconds_and_gone() -> None:
+    _needs_world()
+    result = runner.invoke(app, ["run", "production-line", "--backend", "pybullet", "--planner", "greedy", "--seed",
+                                 "1", "--json"])
+    assert result.exit_code == 0, result.output
+    summary = last_json(result.stdout)
+    assert summary["gone"] is False and summary["success"] is True and summary["reached"] is True
+    assert summary["robot_seconds"] > summary["localize_seconds"] > 0
+    assert summary["reach"]["arrive_s"] > summary["localize_seconds"]
+    assert "outcome: success; robot clock" in " ".join(result.stdout.split())

@@ -48,6 +48,7 @@ class Thing:
     height: float = BOX_HEIGHT
     angle_deg: float = 0.0
     textured: bool = False
+    disc: bool = False  # a disc of diameter size[0] (the coupler's pin head) instead of a rectangle
 
 
 def box_on(h: int, rgb: tuple[float, float, float] = GREEN) -> Thing:
@@ -72,6 +73,8 @@ def footprint(viewpoint: int, thing: Thing, pixels: int = 96) -> np.ndarray:
     a = np.radians(thing.angle_deg)
     along = xy[..., 0] * np.cos(a) + xy[..., 1] * np.sin(a)
     across = -xy[..., 0] * np.sin(a) + xy[..., 1] * np.cos(a)
+    if thing.disc:
+        return along**2 + across**2 <= (thing.size[0] / 2) ** 2
     return (np.abs(along) <= thing.size[0] / 2) & (np.abs(across) <= thing.size[1] / 2)
 
 
@@ -338,6 +341,46 @@ def test_a_network_that_rules_the_cues_out_raises_detector_fault() -> None:
     det = ColourShapeDetector(FRAME, (2 * BLOCK, BLOCK), network=CueNetwork.from_dict(d))
     with pytest.raises(DetectorFault, match="probability 0"):
         det.detect(render(V3, [box_on(H_ROW)]), view_square(SEARCH, V3))
+
+
+PIN_RGB = (0.95, 0.75, 0.05)
+
+
+@pytest.mark.parametrize("zoom", [2, 3])
+def test_the_pin_head_is_a_disc_and_a_same_size_square_is_not(zoom: int) -> None:
+    disc = ColourShapeDetector(FRAME, (BLOCK, BLOCK), PIN_RGB, object_shape="disc")
+    v = SEARCH.viewpoints.index((2, 3), zoom)
+    head = on_block(SEARCH.lattice.index(2, 3), (BLOCK, BLOCK), PIN_RGB, disc=True)
+    seen = detect(disc, v, [head])
+    assert seen.seen and named(disc, seen.cues)["shape_size"] == "match"
+    assert SEARCH.lattice.index(2, 3) in seen.blocks
+    square = detect(disc, v, [on_block(SEARCH.lattice.index(2, 3), (BLOCK, BLOCK), PIN_RGB)])
+    assert not square.seen and named(disc, square.cues)["shape_size"] == "mismatch"  # fills its square: a plate
+    assert not detect(disc, v, [on_block(SEARCH.lattice.index(2, 3), (BLOCK, BLOCK), RED, disc=True)]).seen
+
+
+def test_block_centres_rule_out_an_object_passing_in_from_a_neighbour() -> None:
+    """A moving object is seen only over a view block's centre: a box reaching 0.35 blocks into the
+    close-up of the block next to its own shows a strip that the plain detector takes for a part of the
+    box; with ``block_centres`` it is left out (nothing seen). Over the centre, or in a wide view that
+    holds its own blocks, it is seen."""
+    plain = ColourShapeDetector(FRAME, (2 * BLOCK, BLOCK))
+    gated = ColourShapeDetector(FRAME, (2 * BLOCK, BLOCK), block_centres=True)
+    v1 = SEARCH.viewpoints.index((2, 4), 1)  # the close-up of r2c4 (x in [4, 5] blocks)
+    blocks = view_square(SEARCH, v1)
+    passing = Thing(((4.35 - 1.0) * BLOCK, 2.5 * BLOCK), (2 * BLOCK, BLOCK))  # x in [2.35, 4.35] blocks
+    over = Thing(((4.6 + 1.0) * BLOCK, 2.5 * BLOCK), (2 * BLOCK, BLOCK))  # x in [4.6, 6.6]: not c4's centre
+    centred = Thing(((4.4 + 1.0) * BLOCK, 2.5 * BLOCK), (2 * BLOCK, BLOCK))  # x in [4.4, 6.4]: over it
+    image = render(v1, [passing])
+    assert plain.detect(image, blocks).seen
+    gated_view = gated.detect(image, blocks)
+    assert not gated_view.seen and named(gated, gated_view.cues)["colour"] == "none"
+    assert not gated.detect(render(v1, [over]), blocks).seen
+    assert gated.detect(render(v1, [centred]), blocks).seen
+    grazing = Thing(((4.49 + 1.0) * BLOCK, 2.5 * BLOCK), (2 * BLOCK, BLOCK))  # 0.5 mm past the centre: a boundary
+    assert plain.detect(render(v1, [grazing]), blocks).seen and not gated.detect(render(v1, [grazing]), blocks).seen
+    wide = SEARCH.viewpoints.index((2, 3), 3)  # a 5 x 5 view over cols 1-5: the box's own blocks' centres
+    assert gated.detect(render(wide, [passing]), view_square(SEARCH, wide)).seen
 
 
 def test_bad_configuration_raises_robot_error() -> None:

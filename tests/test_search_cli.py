@@ -128,6 +128,9 @@ def test_demo_writes_belief_maps_and_animation(tmp_path: Path) -> None:
     assert json.loads((tmp_path / "demo" / "episode.json").read_text())["snapshots"] == summary["snapshots"]
     arm = summary["arm"]  # the same policy and seed on the simulated arm: same truth, then the reach
     assert arm["truth"] == summary["truth"] and isinstance(arm["reached"], bool)
+    # the push presses the declared block's centre and counts only a press from above on the box, so it
+    # touches exactly when that block is the box's (a wrong block beside it is not a touch: checked on every
+    # placement and its neighbours, see tests/test_robot_world.py)
     assert arm["reached"] == (arm["correct"] and arm["localized"])
     assert Path(arm["gif"]).stat().st_size > 10_000
     assert json.loads((tmp_path / "demo" / "arm.json").read_text()) == {k: v for k, v in arm.items() if k != "gif"}

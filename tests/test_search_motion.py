@@ -23,7 +23,7 @@ from armsearch.pomdp.pomdpx import read_pomdpx
 from armsearch.search import SearchModel, camera_in_action, camera_in_state, default_scenario, scenario_from_dict
 from armsearch.search.export import export_scenario
 from armsearch.search.footprints import build_placements
-from armsearch.search.interception import plan_reach, success_probability, touching
+from armsearch.search.interception import contact_delays, plan_reach, success_probability
 from armsearch.search.lattice import Lattice
 from armsearch.search.motion import Motion
 from armsearch.search.scenario import ScenarioError, builtin_scenario, parse_scenario
@@ -205,10 +205,13 @@ def test_exported_files_of_a_moving_target_keep_the_values(tmp_path: Path, file_
             finite_horizon_value(tab.pomdp, tab.pomdp.initial_belief, horizon), abs=1e-6)
 
 
-def test_a_model_too_large_for_its_drift_tables_is_refused_before_building() -> None:
+def test_a_model_too_large_for_its_tables_is_refused_before_building() -> None:
     search = SearchModel.from_scenario(builtin_scenario("production-line"))
-    with pytest.raises(ModelError, match="transition entries"):
+    with pytest.raises(ModelError, match=r"entries .limit"):
         camera_in_state(search)
+    narrow = moving(lattice={"rows": 2, "cols": 40})  # small dense tables, many drift entries
+    with pytest.raises(ModelError, match="transition entries"):
+        camera_in_state(narrow)
 
 
 # ---------------------------------------------------------------------------- episodes
@@ -252,12 +255,12 @@ def test_the_push_meets_a_static_object_at_the_declared_block() -> None:
     belief = search.prior.copy()
     plan = plan_reach(search, belief, 9, np.array([0.1, 0.1, 0.1]), 2.0, 2.5)
     assert plan.target_m == pytest.approx(search.lattice.centre_m(9))
-    assert plan.contact_s > 2.5 and plan.speed_m_s == 0.0
+    assert plan.contact_s == plan.arrive_s > 2.5 and plan.speed_m_s == 0.0
     covers = search.hypothesis_blocks[:, [9]].toarray().ravel() > 0
-    assert np.array_equal(touching(search, plan.target_m) & covers, covers)
+    assert np.array_equal(contact_delays(search, plan.target_m) == 0.0, covers)  # touched iff the block is right
 
 
-def test_the_push_on_a_moving_object_aims_ahead() -> None:
+def test_the_push_on_a_moving_object_waits_on_its_path() -> None:
     search = moving(motion={"speeds_m_s": [0.05], "slip": 0.0})
     block = search.lattice.index(0, 1)
     covers = search.hypothesis_blocks[:, [block]].toarray().ravel() > 0
@@ -265,11 +268,36 @@ def test_the_push_on_a_moving_object_aims_ahead() -> None:
     belief /= belief.sum()
     plan = plan_reach(search, belief, block, np.array([0.075, 0.025, 0.1]), 0.0, 0.5)
     centre = np.array(search.lattice.centre_m(block))
-    drift = 0.05 * plan.contact_s
-    assert plan.target_m[0] - centre[0] == pytest.approx(drift, abs=search.lattice.block_m / 2)
-    assert plan.target_m[1] == pytest.approx(centre[1])
-    probability = success_probability(search, belief, block, plan, 0.0)
-    assert probability > 0.9
+    assert plan.target_m[1] == pytest.approx(centre[1])  # on the object's line of travel
+    assert plan.target_m[0] > centre[0]  # ahead of where it was seen
+    assert plan.contact_s >= plan.arrive_s > 0.5
+    assert success_probability(search, belief, block, plan, 0.0) == pytest.approx(plan.probability)
+    assert plan.probability == pytest.approx(1.0)  # one known speed, no slip: it cannot be missed
+    delays = contact_delays(search, plan.target_m)
+    live = np.flatnonzero(search.motion.placement >= 0)
+    rear = search.motion.along_blocks(live) - 0.5
+    assert np.all(np.isinf(delays[live][rear > plan.target_m[0] / 0.05 - 0.5]))  # what has passed is missed
+    assert np.isinf(delays[search.absent_index]) and np.isinf(delays[search.gone_index])
+
+
+def test_the_model_world_touches_the_object_when_the_plan_says_it_will() -> None:
+    search = moving(motion={"speeds_m_s": [0.02, 0.04]})
+    block = search.lattice.index(1, 1)
+    covers = search.hypothesis_blocks[:, [block]].toarray().ravel() > 0
+    belief = np.where(covers, search.prior, 0.0)
+    belief /= belief.sum()
+    plan = plan_reach(search, belief, block, np.array([0.1, 0.05, 0.1]), 1.0, 1.2)
+    rng = np.random.default_rng(0)
+    touched = []
+    for _ in range(2000):
+        truth = int(rng.choice(search.n_hypotheses, p=belief))
+        sensor = ModelSensor(search, truth, rng)
+        sensor.picture_s = 1.0
+        contact = sensor.reach(plan)
+        touched.append(contact.touched)
+        assert contact.at_s >= plan.arrive_s
+    p = plan.probability
+    assert abs(np.mean(touched) - p) <= 4.5 * math.sqrt(p * (1 - p) / 2000) + 1e-9
 
 
 @pytest.mark.slow

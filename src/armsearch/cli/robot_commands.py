@@ -1,10 +1,14 @@
-"""Robot commands: ``calibrate collect``, ``calibrate fit`` and the pybullet backend of ``run``.
+"""Robot commands: ``calibrate collect``, ``calibrate fit``, ``calibrate timing`` and the pybullet backend of
+``run``.
 
 The calibration of Silaghi and Zheng, "POMDPs for Robotic Arm Search and Reach to Known Objects"
 (section "Observations": f(O, d, k) "trained from measurements as a function of zoom and distance"):
 ``collect`` takes snapshots of known placements in the simulated world and stores the detector's
 output (resumable, every row committed); ``fit`` turns them into a ``detection.model`` file with 95 %
-intervals. ``run --backend pybullet`` is the executive: move, capture, detect, update, log, reach.
+intervals; ``timing`` fits the scenario's ``[timing]`` to the simulated arm's joint-space moves.
+``run --backend pybullet`` is the executive: move, capture, detect, update, log, reach; its ``--json``
+summary has ``robot_seconds`` (the arm's clock at the end of the run), ``gone``, ``success`` and
+``contact_s``.
 """
 
 from __future__ import annotations
@@ -170,6 +174,40 @@ def fit(
                                for level, steps in sorted(result.curves.items())}})
 
 
+# ---------------------------------------------------------------------------- calibrate timing
+
+
+@calibrate_app.command("timing")
+@user_errors
+def timing(
+    scenario: ScenarioArgument = None,
+    planner_name: Annotated[str, typer.Option("--planner", help="The planner whose moves the fit weighs (its "
+                                                                "model-backend episodes).")] = "greedy",
+    episodes: Annotated[int, typer.Option(help="Model-backend episodes whose moves are fitted.")] = 50,
+    seed: Annotated[int, typer.Option(help="Seed of those episodes.")] = 0,
+    time_s: Annotated[float, typer.Option("--time", help="Solver budget of an offline policy.")] = 20.0,
+    as_json: JsonOption = False,
+) -> None:
+    """Fit the scenario's [timing] to the simulated arm: its joint-space move seconds over the moves a search
+    makes, as overhead + distance / speed; prints the [timing] table to put in the scenario."""
+    from armsearch.robot.armtiming import calibrate_timing
+    from armsearch.robot.world import PybulletWorld, WorldConfig
+
+    if episodes < 1:
+        raise ArmsearchError(f"--episodes {episodes}: give at least one episode (e.g. 50)")
+    search = load_search(scenario)
+    planner = _planner_factory(planner_name, None, time_s, "auto")(search)
+    with PybulletWorld(search, WorldConfig(pixels=16), seed=seed) as world:
+        result = calibrate_timing(world, planner, episodes, seed)
+    out.print(escape(f"{search.name}: {result.moves} moves of {episodes} {planner_name} episodes: the arm takes "
+                     f"{result.arm_mean_s:.3f} s a move, the scenario's timing {result.model_mean_s:.3f} s plus its "
+                     f"settle; fit {result.overhead_s:+.3f} s + distance / {result.speed_m_s:.3f} m/s "
+                     f"(residual sd {result.residual_sd_s:.3f} s)"))
+    out.print(escape(result.toml()), soft_wrap=True)
+    if as_json:
+        print_json({"scenario": search.name, "planner": planner_name, "episodes": episodes} | result.as_json())
+
+
 # ---------------------------------------------------------------------------- run --backend pybullet
 
 
@@ -219,7 +257,7 @@ def run_pybullet(search: SearchModel, *, planner_name: str, policy_file: Path | 
         try:
             result = run_robot_search(search, factory, world, detector, seed=seed, log=log,
                                       max_snapshots=max_snapshots, on_step=show_step, on_fault=show_fault,
-                                      planner_name=planner_name)
+                                      planner_name=planner_name, scene_views=gif is not None)
         except KeyboardInterrupt:
             err.print(f"[yellow]interrupted[/] after {len(taken)} snapshots"
                       + (f"; last {escape(taken[-1])}" if taken else ""))
@@ -235,7 +273,7 @@ def run_pybullet(search: SearchModel, *, planner_name: str, policy_file: Path | 
     verdict = "[green]correct[/]" if episode.correct else "[red]wrong[/]"
     out.print(f"declared {escape(str(summary['declared']))} ({verdict}; truth {escape(str(summary['truth']))}) after "
               f"{episode.snapshots} snapshots ({len(episode.faults)} skipped attempts), {episode.travel_m:.3f} m "
-              f"of camera travel, stopped by the {episode.stopped_by}")
+              f"of camera travel, {episode.localize_seconds:.2f} s of robot time, stopped by the {episode.stopped_by}")
     if result.reach is None:
         out.print("reach: none (no block was localized)")
     else:
@@ -243,6 +281,11 @@ def run_pybullet(search: SearchModel, *, planner_name: str, policy_file: Path | 
         out.print(f"reach at ({x:.3f}, {y:.3f}, {z:.3f}) m: "
                   + ("[green]contact[/]" if result.reached else "[red]no contact[/]")
                   + f" — {escape(result.reach.detail)}")
+    if not search.is_static:
+        outcome = ("[red]the object left the workspace first[/]" if episode.gone
+                   else "[green]success[/]" if episode.success else "[red]failure[/]")
+        out.print(f"outcome: {outcome}; robot clock {result.robot_seconds:.2f} s (object now "
+                  f"{escape(str(summary['final_truth']))})")
     if log_path is not None:
         out.print(escape(f"log: {log_path} (run {result.run_id})"))
     if png is not None:

@@ -104,6 +104,11 @@ def describe(scenario: ScenarioArgument = None, as_json: JsonOption = False) -> 
         detection.add_row(str(level), f"{row['view_blocks']}x{row['view_blocks']}", f"{row['height_m']:g}",
                           str(row["viewpoints"]), *(f"{p:.3g}" for p in row["p_seen_by_distance"].values()))
     out.print(detection)
+    timing = info["timing"]
+    out.print(f"motion: {escape(info['motion'])}; timing{'' if timing['given'] else ' (defaults)'}: camera "
+              f"{timing['camera_speed_m_s']:g} m/s, settle {timing['settle_s']:g} s, capture {timing['capture_s']:g} "
+              f"s, detect {timing['detect_s']:g} s, decision {timing['decision_s']}; between pictures "
+              f"{timing['interval_s_min']:.2f}-{timing['interval_s_max']:.2f} s", soft_wrap=True)
     for note in info["notes"]:
         out.print(f"[dim]note: {escape(note)}[/]")
     if as_json:
@@ -242,9 +247,10 @@ def _report(search: SearchModel, episode: Episode) -> dict[str, Any]:
 @user_errors
 def run(
     scenario: ScenarioArgument = None,
-    planner: Annotated[str, typer.Option(help="policy (the offline point-based policy), lookahead, rollout, "
-                                              "infogain, pomcp, pouct (needs pomdp_py), greedy, index, raster "
-                                              "or coarse-to-fine.")] = "policy",
+    planner: Annotated[str | None, typer.Option(
+        help="policy (the offline point-based policy), lookahead, rollout, infogain, pomcp, pouct (needs pomdp_py), "
+             "greedy, index, raster, coarse-to-fine or flow-sweep. Default: policy for a static object, rollout "
+             "for a moving one (its offline policy would be too large to solve).", show_default=False)] = None,
     backend: Annotated[str, typer.Option(help="model: observations sampled from the scenario's detection "
                                               "model; pybullet: a simulated Panda with a hand camera and "
                                               "the colour/shape detector, then the reach.")] = "model",
@@ -268,6 +274,7 @@ def run(
     if backend not in BACKENDS:
         raise ArmsearchError(f"--backend {backend!r} is not available; backends: {', '.join(BACKENDS)}")
     search = load_search(scenario)
+    planner = default_planner(search) if planner is None else planner
     if backend == "pybullet":
         from armsearch.cli.robot_commands import DEFAULT_PIXELS, run_pybullet
 
@@ -298,8 +305,13 @@ def _figures(search: SearchModel, episode: Episode, png: Path | None, gif: Path 
         out.print(escape(f"animation: {save_search_gif(search, episode, gif)}"))
 
 
-#: The planner the demo runs on a scenario whose offline policy would be too large to solve in seconds.
-DEMO_ONLINE_PLANNER = "rollout"
+#: The planner for a moving object, whose offline (camera-in-state) policy would be too large to solve.
+ONLINE_PLANNER = "rollout"
+
+
+def default_planner(search: SearchModel) -> str:
+    """``policy`` for a static object, the online :data:`ONLINE_PLANNER` for a moving one."""
+    return "policy" if search.is_static else ONLINE_PLANNER
 
 
 @app.command()
@@ -323,9 +335,9 @@ def demo(
         out.print(f"[dim]note: {escape(note)}[/]")
     out_dir.mkdir(parents=True, exist_ok=True)
     policy_file: Path | None = None
-    planner_name = DEMO_ONLINE_PLANNER
-    if search.is_static:
-        policy_file, planner_name = out_dir / "policy.npz", "policy"
+    planner_name = default_planner(search)
+    if planner_name == "policy":
+        policy_file = out_dir / "policy.npz"
         solve_policy(search, "sarsop", time_s, 1e-3, "auto").save(policy_file)
     else:
         out.print(f"[dim]the object moves: searching with the {planner_name} planner (online, on the drift "

@@ -5,9 +5,10 @@ the scenario's own detection model (the ``model`` backend), moving its true hypo
 scenario's motion between pictures; the robot layer plugs in a rendered camera and a detector
 through the same :class:`Sensor` protocol.
 
-Robot time. The loop keeps the robot clock: each decision is charged its measured (or the
-scenario's fixed) seconds, then the sensor reports when it took the picture and when the detection
-was done (:class:`Reading`). The belief is the belief at the time of the last picture; before the
+Robot time. The loop keeps the robot clock: each decision is charged its measured processor time
+(all of its threads; other work on the machine does not inflate it) or the scenario's fixed
+``decision_s``, then the sensor reports when it took the picture and when the detection was done
+(:class:`Reading`). The belief is the belief at the time of the last picture; before the
 next correction it is predicted over the interval between the two pictures
 (:meth:`SearchModel.predict`, the identity for a static object). After a block is declared the
 loop asks the sensor to push it (:func:`armsearch.search.interception.plan_reach`): a moving object
@@ -34,7 +35,7 @@ from armsearch.planners.base import Planner
 from armsearch.pomdp.belief import entropy
 from armsearch.pomdp.errors import ArmsearchError
 from armsearch.search.detection import NOT_SEEN, OBSERVATIONS, SEEN
-from armsearch.search.interception import ReachPlan, plan_reach, success_probability, touches
+from armsearch.search.interception import Contact, ReachPlan, contact_delays, plan_reach, success_probability
 from armsearch.search.stopping import (
     Declaration,
     best_declaration,
@@ -87,8 +88,9 @@ class Sensor(Protocol):
         """Move to ``viewpoint`` starting at robot time ``now_s``, take the picture and detect."""
         ...
 
-    def reach(self, plan: ReachPlan) -> bool:
-        """Push at ``plan.target_m`` at ``plan.contact_s``; whether the object was touched."""
+    def reach(self, plan: ReachPlan) -> Contact | bool:
+        """Put the fingertips at ``plan.target_m`` by ``plan.arrive_s`` and wait for the object: whether it
+        was touched and when (a plain bool: touched at ``plan.contact_s``)."""
         ...
 
 
@@ -129,9 +131,10 @@ class ModelSensor:
         observation = SEEN if self._seen_uniform(viewpoint) < p_seen else NOT_SEEN
         return Reading(observation, picture, picture + timing.lag_s)
 
-    def reach(self, plan: ReachPlan) -> bool:
-        self.drift(plan.contact_s)
-        return touches(self.search, self.truth, plan.target_m)
+    def reach(self, plan: ReachPlan) -> Contact:
+        self.drift(plan.arrive_s)
+        delay = float(contact_delays(self.search, plan.target_m)[self.truth])
+        return Contact(True, plan.arrive_s + delay) if np.isfinite(delay) else Contact(False, plan.arrive_s)
 
 
 @dataclass(frozen=True)
@@ -241,10 +244,10 @@ def run_episode(search: SearchModel, planner: Planner, sensor: Sensor, truth: in
     declaration: Declaration | None = None
     stopped_by: StopReason = "budget"
     while len(steps) + len(faults) < budget:
-        plan_started = time.perf_counter()
+        plan_started, plan_cpu = time.perf_counter(), time.process_time()
         decision = planner.plan(belief, pose)
         plan_seconds = time.perf_counter() - plan_started
-        clock += search.timing.decision_charge(plan_seconds)
+        clock += search.timing.decision_charge(time.process_time() - plan_cpu)
         if decision.is_final:
             stopped_by = "planner"
             declaration = (best_declaration(search, belief) if decision.declaration is None
@@ -288,8 +291,10 @@ def run_episode(search: SearchModel, planner: Planner, sensor: Sensor, truth: in
         target = search.lattice.index(*target)
         if stopped_by != "budget":  # a search cut off by the budget does not push its best guess
             reach = plan_reach(search, belief, target, search.pose_positions_m[pose + 1], picture_s, clock)
-            intercepted = bool(sensor.reach(reach))
-            clock = max(clock, reach.contact_s)
+            outcome = sensor.reach(reach)
+            intercepted, at = ((bool(outcome), reach.contact_s) if isinstance(outcome, bool)
+                               else (bool(outcome.touched), float(outcome.at_s)))
+            clock = max(clock, at)
         elif not search.is_static:
             intercepted = False  # a moving object that was not pushed was not caught
     # a static object is pushed where it was seen: success is the declaration being right

@@ -6,7 +6,9 @@ policy by expanding its observation tree after each candidate snapshot (the expe
 stop rule plus a price per wrong declaration); ``infogain`` looks two snapshots ahead on
 the information gained, knowing that a positive close-up ends the search; ``pomcp`` runs Monte Carlo tree search
 (POMCP) on the scenario's tabular POMDP and ``pouct`` pomdp_py's POUCT on it (needs pomdp_py); the
-baselines (``greedy``, ``index``, ``raster``, ``coarse-to-fine``) need only the search model.
+baselines (``greedy``, ``index``, ``raster``, ``coarse-to-fine``, ``flow-sweep``) need only the search
+model. Every planner plans on the belief at the last picture and, for a drifting object, predicts it
+to each candidate's picture (:meth:`armsearch.search.SearchModel.interval_s`).
 """
 
 from __future__ import annotations

@@ -161,8 +161,9 @@ class GreedyPlanner:
         self._entropy_excess = sp.csr_array(
             (binary_entropy(fa + excess.data) - self._h2_false_alarm, excess.indices, excess.indptr),
             shape=excess.shape)
-        self._folded_excess = shared(search, "seen_excess", lambda: self._excess)
-        self._folded_entropy = shared(search, "entropy_excess", lambda: self._entropy_excess)
+        # D and E stacked, (2V, H): one folded product per pose gives both
+        self._folded = shared(search, "seen_and_entropy_excess",
+                              lambda: sp.csr_array(sp.vstack([self._excess, self._entropy_excess], format="csr")))
 
     def reset(self) -> None:
         """The planner keeps no state between decisions."""
@@ -181,8 +182,8 @@ class GreedyPlanner:
         else:
             if poses is None:
                 raise ModelError("information gains of a drifting object need the camera poses")
-            excess = self._folded_excess.dot(beliefs, poses)
-            entropy_excess = self._folded_entropy.dot(beliefs, poses)
+            both = self._folded.dot(beliefs, poses)
+            excess, entropy_excess = both[:, : self.search.n_viewpoints], both[:, self.search.n_viewpoints:]
         p_seen = np.clip(self.search.detection.false_alarm + excess, 0.0, 1.0)
         conditional = self._h2_false_alarm + entropy_excess
         return np.maximum(binary_entropy(p_seen) - conditional, 0.0)

@@ -68,6 +68,11 @@ DEFAULT_MARGIN = 2.0
 DEFAULT_MIN_WEIGHT = 1e-3
 DEFAULT_MAX_NODES = 4096
 DEFAULT_LEAF_PER_BIT = 1.5
+#: The defaults for a drifting object, whose predictions make every node dearer while its decision time
+#: is charged to the robot clock: one candidate per zoom level and a smaller tree.
+DRIFT_CANDIDATES = 1
+DRIFT_MIN_WEIGHT = 3e-2
+DRIFT_MAX_NODES = 128
 Estimator = Literal["tree", "sampled"]
 
 
@@ -104,7 +109,9 @@ class RolloutPlanner:
 
     ``candidates``: viewpoints per zoom level (by the greedy score) tried besides greedy's own choice;
     ``estimator``: ``"tree"`` (the base policy's observation tree, pruned at ``min_weight`` and
-    ``max_nodes`` per depth, pruned branches charged ``leaf_per_bit`` snapshots per bit) or
+    ``max_nodes`` per depth, pruned branches charged ``leaf_per_bit`` snapshots per bit; the defaults of
+    ``candidates``, ``min_weight`` and ``max_nodes`` are the ``DEFAULT_*`` values for a static object and
+    the ``DRIFT_*`` ones for a drifting one) or
     ``"sampled"`` (``rollouts`` scenarios per candidate, ``margin`` paired standard errors to leave
     the base policy's choice, None: plain argmin); ``horizon``: snapshots looked ahead (default: the
     scenario's ``max_snapshots``; the tree also stops at the budget left in the episode);
@@ -116,12 +123,16 @@ class RolloutPlanner:
 
     name = "rollout"
 
-    def __init__(self, search: SearchModel, *, candidates: int = DEFAULT_CANDIDATES,
+    def __init__(self, search: SearchModel, *, candidates: int | None = None,
                  estimator: Estimator = "tree", rollouts: int = DEFAULT_ROLLOUTS,
                  horizon: int | None = None, margin: float | None = DEFAULT_MARGIN,
-                 wrong_penalty: float | None = None, min_weight: float = DEFAULT_MIN_WEIGHT,
-                 max_nodes: int = DEFAULT_MAX_NODES, leaf_per_bit: float = DEFAULT_LEAF_PER_BIT,
+                 wrong_penalty: float | None = None, min_weight: float | None = None,
+                 max_nodes: int | None = None, leaf_per_bit: float = DEFAULT_LEAF_PER_BIT,
                  seed: int = 0) -> None:
+        static = search.is_static
+        candidates = (DEFAULT_CANDIDATES if static else DRIFT_CANDIDATES) if candidates is None else candidates
+        min_weight = (DEFAULT_MIN_WEIGHT if static else DRIFT_MIN_WEIGHT) if min_weight is None else min_weight
+        max_nodes = (DEFAULT_MAX_NODES if static else DRIFT_MAX_NODES) if max_nodes is None else max_nodes
         if estimator not in ("tree", "sampled"):
             raise ModelError(f"rollout planner: estimator must be 'tree' or 'sampled', got {estimator!r}")
         if not 0 < min_weight < 1:

@@ -22,6 +22,7 @@ the truth from the prior (absent included when it has mass) and a viewpoint unif
 from __future__ import annotations
 
 import hashlib
+import inspect
 import json
 import math
 import sqlite3
@@ -383,12 +384,14 @@ def collect_measurements(search: SearchModel, world: _World, detector: _Detector
                          ) -> CollectResult:
     """Take snapshots 0..``samples``-1 of run (scenario, TOML, backend, seed) not yet in ``store``.
 
-    Each snapshot: ``world.place(h, rng)``, ``world.set_zoom(v)``, ``world.arm.move_camera(
-    world.viewpoint_pose(v))``, ``world.camera.capture()``, ``detector.detect(image, view_square(v))``;
-    a :class:`~armsearch.robot.interfaces.RobotError` is stored as a fault row (no detection) and the
-    run goes on. Each row commits before ``on_sample(row)`` is called, so an interrupt (Ctrl-C, or an
-    exception from ``on_sample``) keeps every row stored so far; calling again resumes. An empty
-    ``scenario_toml`` stores ``search.scenario.to_toml()`` when the model has its scenario.
+    Each snapshot: ``world.place(h, rng)`` (for a moving object, when the world takes it,
+    ``within_cell=True``: anywhere among the positions rounded to ``h``), ``world.set_zoom(v)``,
+    ``world.arm.move_camera(world.viewpoint_pose(v))``, ``world.camera.capture()``,
+    ``detector.detect(image, view_square(v))``; a :class:`~armsearch.robot.interfaces.RobotError` is
+    stored as a fault row (no detection) and the run goes on. Each row commits before ``on_sample(row)``
+    is called, so an interrupt (Ctrl-C, or an exception from ``on_sample``) keeps every row stored so far;
+    calling again resumes. An empty ``scenario_toml`` stores ``search.scenario.to_toml()`` when the model
+    has its scenario.
     """
     if isinstance(samples, bool) or not isinstance(samples, int | np.integer) or samples < 0:
         raise CalibrationError(f"samples must be a non-negative integer, got {samples!r}")
@@ -400,6 +403,7 @@ def collect_measurements(search: SearchModel, world: _World, detector: _Detector
     store.ensure_run(run_key, scenario_name=search.name, scenario_toml=scenario_toml, backend=backend,
                      seed=int(seed), samples_requested=int(samples))
     done = store.stored_samples(run_key)
+    within_cell = not search.is_static and "within_cell" in inspect.signature(world.place).parameters
     sampler = _Sampler.of(search)
     distances = view_distances(search)
     vp = search.viewpoints
@@ -415,7 +419,10 @@ def collect_measurements(search: SearchModel, world: _World, detector: _Detector
                                 "viewpoint_name": vp.names[v], "zoom": int(vp.level[v]),
                                 "in_view": not math.isnan(d), "distance": None if math.isnan(d) else float(d)}
         try:
-            world.place(h, rng)
+            if within_cell:
+                world.place(h, rng, within_cell=True)
+            else:
+                world.place(h, rng)
             world.set_zoom(v)
             world.arm.move_camera(world.viewpoint_pose(v))
             image = world.camera.capture()
@@ -623,6 +630,14 @@ def _cell_rates(search: SearchModel) -> tuple[dict[tuple[int, float], float], fl
         for key in np.unique(keys):
             rates[(int(level), float(key))] = float(pl[ok][keys == key].sum())
     return rates, float(p[np.isnan(d)].sum())
+
+
+def samples_needed(search: SearchModel, per_cell: int = ADVISED_PER_CELL) -> int:
+    """Samples for about ``per_cell`` expected snapshots in every sampled (zoom, distance) cell and out of
+    view under the collection scheme (the advice of :func:`fit_detection`'s errors)."""
+    rates, out_rate = _cell_rates(search)
+    positive = [r for r in (*rates.values(), out_rate) if r > 0]
+    return math.ceil(per_cell / min(positive)) if positive else per_cell
 
 
 def _more_samples(rate: float, total: int) -> str:

@@ -23,6 +23,17 @@ Here:
 
 A distractor of another hue yields no component (colour ``none``); a same-colour object of a very
 different size (a 1.5 cm cube in full view, a 3 x 3-block plate) yields ``shape_size = mismatch``.
+
+Two looks of the known object (``object_shape``): the seed paper's ``"box"`` (a green cuboid of the
+placement's size, seen from above as a rectangle that fills at least 75 % of its minimum-area
+rectangle) and the coupler's ``"disc"``: the pin head of the railway application, a cylinder painted
+signal yellow (RGB 0.95, 0.75, 0.05: hue 44 degrees, far from the rust-red carriages, the bare-steel
+coupler parts, the grey ballast and sleepers), one block across (4 cm on the coupler's blocks) with its
+top 3 cm above the ballast. A disc fills pi / 4 of its bounding square: a full view matches
+when length and width are within tolerance of the diameter and the fill lies in [0.6, 0.9] (a
+same-size square plate, fill 1, is a mismatch); a cut view (a sliver of the disc at the border, the
+zoom-1 close-up that sees only the middle of the head) is ``partial`` when it fits inside the disc's
+square and fills at least half of its rectangle.
 Limits: a part cut by the view border is only a lower bound on size, so a same-colour object of
 which only a box-sized part is visible (the plate in a zoom-1 close-up, a corner of it at the
 border, a small cube flush with the border) looks like a cut box and is reported as ``partial``;
@@ -39,7 +50,7 @@ import cv2
 import numpy as np
 
 from armsearch.robot.bayesnet import CueNetwork, NetworkError
-from armsearch.robot.geometry import TableFrame, pixel_blocks
+from armsearch.robot.geometry import TableFrame, pixel_blocks, table_to_pixel
 from armsearch.robot.interfaces import CameraImage, CameraPose, Detection, DetectorFault, Intrinsics, RobotError
 
 #: A clear green (the pybullet world's default object colour).
@@ -52,6 +63,11 @@ CUE_STATES: dict[str, tuple[str, ...]] = {
     "shape_size": ("none", "mismatch", "partial", "match"),
     "texture": ("none", "uniform", "textured"),
 }
+#: With ``block_centres``: how far around a view block's centre a blob must reach (metres, at the top face).
+CENTRE_MARGIN_M = 0.001
+#: Per object shape: the fill (area / minimum-area rectangle) range of a full view that matches, and the
+#: smallest fill of a part cut by the view border.
+SHAPE_FILLS: dict[str, tuple[tuple[float, float], float]] = {"box": ((0.75, np.inf), 0.6), "disc": ((0.6, 0.9), 0.5)}
 _KERNEL = np.ones((3, 3), np.uint8)
 _KERNEL5 = np.ones((5, 5), np.uint8)
 _CACHE_SIZE = 64
@@ -84,7 +100,8 @@ class Component:
 
 
 class ColourShapeDetector:
-    """Detects the ``object_size_m`` = (length, width) box of colour ``object_rgb`` (RGB in [0, 1]).
+    """Detects the ``object_size_m`` = (length, width) box (``object_shape = "box"``), or the disc of that
+    diameter (``"disc"``; see the module docstring), of colour ``object_rgb`` (RGB in [0, 1]).
 
     ``network`` (default :meth:`CueNetwork.default`, a prior guess until calibration) turns the cues
     into the confidence; ``object_height_m`` puts the measured top face at its true depth.
@@ -97,7 +114,11 @@ class ColourShapeDetector:
     ``texture_threshold`` the Laplacian energy (relative to brightness) above which a surface is
     textured; ``edge_threshold`` the smallest colour step (0-255, any channel) that separates two
     same-hue objects side by side (the step must also stand five noise levels above the blob's noise);
-    ``min_area_px`` the smallest blob considered.
+    ``min_area_px`` the smallest blob considered. ``block_centres`` (for a moving object): a blob counts
+    only if it covers the centre of a view block, with ``CENTRE_MARGIN_M`` to spare (else it is left
+    out), so that the object is seen when the lattice rounds its position onto the view, not when part of
+    it is passing in from a neighbour (a moving object covers exactly the centres of its rounded
+    placement's blocks).
     """
 
     def __init__(self, frame: TableFrame, object_size_m: tuple[float, float],
@@ -105,7 +126,8 @@ class ColourShapeDetector:
                  threshold: float = 0.5, *, object_height_m: float = 0.03, hue_tolerance_deg: float = 25.0,
                  size_tolerance: float = 0.3, partial_tolerance: float = 0.2,
                  lighting_bins: tuple[float, float] = (0.37, 0.6), texture_threshold: float = 0.12,
-                 edge_threshold: float = 2.5, min_area_px: int = 6) -> None:
+                 edge_threshold: float = 2.5, min_area_px: int = 6, object_shape: str = "box",
+                 block_centres: bool = False) -> None:
         size = tuple(float(s) for s in object_size_m)
         if len(size) != 2 or not all(np.isfinite(size)) or min(size) <= 0:
             raise RobotError(f"detector: object_size_m must be (length, width) in metres, both > 0, got "
@@ -126,6 +148,11 @@ class ColourShapeDetector:
             raise RobotError(f"detector: lighting_bins must be increasing values in (0, 1), got {lighting_bins}")
         if object_height_m < 0:
             raise RobotError(f"detector: object_height_m must be >= 0, got {object_height_m}")
+        if object_shape not in SHAPE_FILLS:
+            raise RobotError(f"detector: object_shape must be one of {sorted(SHAPE_FILLS)}, got {object_shape!r}")
+        self.object_shape = object_shape
+        self.block_centres = bool(block_centres)
+        self._fill_match, self._fill_partial = SHAPE_FILLS[object_shape]
         self.frame = frame
         self.object_size_m = (max(size), min(size))
         self.object_rgb = rgb
@@ -195,6 +222,8 @@ class ColourShapeDetector:
     def _best_unchecked(self, image: CameraImage, view_blocks: np.ndarray
                         ) -> tuple[dict[str, int], np.ndarray, float, np.ndarray]:
         components, lighting, block_map = self._analyse(image, view_blocks)
+        if self.block_centres:
+            components = self._over_centres(components, image, np.ravel(view_blocks))
         base = {} if lighting is None else {"lighting": lighting}
         best_cues: dict[str, str] = {**base, "colour": "none", "shape_size": "none", "texture": "none"}
         best_mask = np.zeros(block_map.shape, dtype=bool)
@@ -207,6 +236,22 @@ class ColourShapeDetector:
                 best, best_cues, best_mask, best_area = p, cues, comp.mask, comp.area_px
         indices = {name: self.network.state_index(name, state) for name, state in best_cues.items()}
         return indices, best_mask, float(best), block_map
+
+    def _over_centres(self, components: list[Component], image: CameraImage, view_blocks: np.ndarray
+                      ) -> list[Component]:
+        """The components that cover a view block's centre (at the top-face depth) and the points
+        ``CENTRE_MARGIN_M`` from it along both table axes: a blob that only grazes a centre, at the boundary
+        between two blocks, or covers none (part of an object passing in from a neighbour) is left out."""
+        centres = np.array([self.frame.block_centre_world(int(b)) for b in view_blocks])
+        centres[:, 2] += self.object_height_m
+        offsets = self.frame.rotate(np.array([[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+                                    * CENTRE_MARGIN_M)
+        points = centres[:, None, :] + np.concatenate([offsets, np.zeros((5, 1))], axis=1)[None, :, :]
+        uv = np.floor(table_to_pixel(image.intrinsics, image.pose, self.frame, points)).astype(int)  # (n, 5, 2)
+        height, width = image.rgb.shape[:2]
+        inside = ((uv[..., 0] >= 0) & (uv[..., 0] < width) & (uv[..., 1] >= 0) & (uv[..., 1] < height)).all(axis=1)
+        cols, rows = uv[inside, :, 0], uv[inside, :, 1]
+        return [c for c in components if c.mask[rows, cols].all(axis=1).any()]
 
     def _analyse(self, image: CameraImage, view_blocks: np.ndarray
                  ) -> tuple[list[Component], str | None, np.ndarray]:
@@ -316,10 +361,11 @@ class ColourShapeDetector:
         if touches:  # only part is in view: the visible part must fit inside the object
             tol_l, tol_w = self.partial_tolerance * L + slack, self.partial_tolerance * W + slack
             fits = length <= L + tol_l and width <= W + tol_w and area * metres_per_px**2 <= (L + tol_l) * (W + tol_w)
-            cues["shape_size"] = "partial" if fits and fill >= 0.6 else "mismatch"
+            cues["shape_size"] = "partial" if fits and fill >= self._fill_partial else "mismatch"
         else:
             sized = abs(length - L) <= tol_l and abs(width - W) <= tol_w
-            cues["shape_size"] = "match" if sized and fill >= 0.75 else "mismatch"
+            low, high = self._fill_match
+            cues["shape_size"] = "match" if sized and low <= fill <= high else "mismatch"
         # texture: Laplacian energy of the blurred value channel two pixels inside the outline (so that the
         # outline itself does not count); blobs too small for that leave texture unobserved
         inner = _erode(comp8, _KERNEL5)

@@ -3,9 +3,24 @@
 As in Silaghi and Zheng, "POMDPs for Robotic Arm Search and Reach to Known Objects" (section 2), the
 executive drives the eye-in-hand arm through the snapshots the planner picks, feeds the detector's
 O1/O2 into the belief update of :func:`armsearch.evaluation.episode.run_episode`, and, once a block
-is declared, reaches for the object: the end effector is brought down onto the estimated object
-centre and the contact is confirmed (a push, as for the coupler pin of the paper's railway
-application).
+is declared, reaches for the object: the end effector is brought down onto it and the contact is
+confirmed (a push, as for the coupler pin of the paper's railway application).
+
+Time. The arm keeps the robot clock of the episode loop. A snapshot starting at ``now_s`` takes the
+arm's own joint-space seconds for the move (``arm.last_move_s``; an arm that does not report them is
+charged the scenario's Cartesian ``travel / camera_speed``), then the world's ``settle_s`` (its
+``timing``: its own settle, capture and detection seconds; else the scenario's); the
+picture is taken then, with the world run to that time (``world.advance_to``: a moving object is
+pictured where it is), and the detection is done ``capture_s + detect_s`` later. The push
+(:func:`armsearch.search.interception.plan_reach`: the fingertips at ``plan.target_m`` by
+``plan.arrive_s``, waiting for a moving object there) starts at the declaration and takes the arm's
+own travel time: a static object is pressed (``arm.press``); for a moving one the fingertips come down
+onto its line of travel just below its top and hold until it runs into them (``arm.wait_for``), the
+point moved on along the axis at the plan's speed by however much later than the plan the arm
+arrives, so that it keeps the plan's lead on the object. The sensor returns the contact and its
+time (:class:`~armsearch.search.interception.Contact`); an arm without ``wait_for`` gets
+``arm.reach(point)``. The search starts with the camera at the planning model's home pose
+(``world.home_pose()``), where the model's first interval starts.
 
 Faults: every stage of a snapshot (move, capture, detect) is retried ``retries`` times on a
 :class:`~armsearch.robot.interfaces.RobotError`, an empty or black picture, or any detector
@@ -15,7 +30,8 @@ are removed from the action set before planning (``SearchModel.restricted``), wi
 
 The world is used by duck typing (:class:`armsearch.robot.world.PybulletWorld` or a fake):
 ``place(h, rng)``, ``set_zoom(v)``, ``viewpoint_pose(v)``, ``reachable_viewpoints()``, ``arm``,
-``camera`` and ``frame``.
+``camera`` and ``frame``; when it has them, ``truth``, ``advance_to(t)``, ``home_pose()``,
+``known_object`` and ``scene_image()`` (the third-person view of the GIF).
 """
 
 from __future__ import annotations
@@ -34,12 +50,14 @@ from armsearch.robot.geometry import view_square
 from armsearch.robot.interfaces import CameraImage, CameraPose, Detection, Detector, ReachResult, RobotError
 from armsearch.robot.runlog import RunLog
 from armsearch.search.detection import NOT_SEEN, SEEN
-from armsearch.search.interception import ReachPlan
+from armsearch.search.interception import Contact, ReachPlan
 from armsearch.search.stopping import block_marginals
 from armsearch.search.structured import HOME, SearchModel
 
 #: A picture whose brightest channel value is below this is "black" (no light, lens cap, dead sensor).
 BLACK_LEVEL = 8
+#: How far below a moving object's top face the fingertips wait for it (at most half its height).
+HOLD_BELOW_TOP_M = 0.008
 
 PlannerFactory = Callable[[SearchModel], Planner]
 
@@ -54,6 +72,10 @@ class SnapshotRecord:
     pose: CameraPose
     image: CameraImage = field(repr=False)
     detection: Detection
+    #: the third-person view at the picture (when the sensor records them)
+    scene: np.ndarray | None = field(default=None, repr=False)
+    #: the world's true hypothesis at the picture (None: the world does not say)
+    truth: int | None = None
 
     @property
     def observation(self) -> int:
@@ -85,7 +107,7 @@ class RobotSensor:
 
     def __init__(self, search: SearchModel, world: Any, detector: Detector, *, log: RunLog | None = None,
                  run_id: int | None = None, retries: int = 1, viewpoints: np.ndarray | None = None,
-                 on_fault: Callable[[int, int, str, str, str], None] | None = None) -> None:
+                 on_fault: Callable[[int, int, str, str, str], None] | None = None, scene_views: bool = False) -> None:
         if retries < 0:
             raise RobotError(f"RobotSensor: retries must be >= 0, got {retries}")
         if log is not None and run_id is None:
@@ -102,16 +124,35 @@ class RobotSensor:
             raise RobotError(f"RobotSensor: viewpoints maps {self.viewpoints.shape} indices, the planning model "
                              f"has {search.n_viewpoints} viewpoints")
         self.on_fault = on_fault
+        self.scene_views = bool(scene_views) and callable(getattr(world, "scene_image", None))
         self.attempts = 0
         self.records: list[SnapshotRecord] = []
         self.fault_count = 0
         self.pose = HOME
         self.reach_result: ReachResult | None = None
         self.reach_target_m: tuple[float, float, float] | None = None
+        #: robot clock at the end of the push (None before it)
+        self.reach_done_s: float | None = None
+        #: third-person views at the start and at the end of the push (with ``scene_views``)
+        self.scene_start: np.ndarray | None = self._scene()
+        self.scene_push: np.ndarray | None = None
+
+    @property
+    def truth(self) -> int:
+        """The world's current true hypothesis (what the episode loop judges the declaration against)."""
+        return int(self.world.truth)
 
     @property
     def last(self) -> SnapshotRecord | None:
         return self.records[-1] if self.records else None
+
+    def _scene(self) -> np.ndarray | None:
+        return np.asarray(self.world.scene_image()) if self.scene_views else None
+
+    def _advance(self, t: float) -> None:
+        advance = getattr(self.world, "advance_to", None)
+        if advance is not None:
+            advance(t)
 
     def _fault(self, viewpoint: int, kind: str, outcome: str, message: str) -> None:
         self.fault_count += 1
@@ -121,8 +162,10 @@ class RobotSensor:
         if self.on_fault is not None:
             self.on_fault(self.attempts, viewpoint, kind, outcome, message)
 
-    def _tries(self, viewpoint: int, kind: str, action: Callable[[], Any], reached: bool) -> Any:
-        """``action()`` up to 1 + retries times; its failures are logged, the last one skips the snapshot."""
+    def _tries(self, viewpoint: int, kind: str, action: Callable[[], Any], reached: bool,
+               at_s: Callable[[], float | None] = lambda: None) -> Any:
+        """``action()`` up to 1 + retries times; its failures are logged, the last one skips the snapshot
+        (``at_s()`` is the robot clock then)."""
         name = self.search.viewpoint_names[viewpoint]
         for attempt in range(self.retries + 1):
             try:
@@ -139,50 +182,112 @@ class RobotSensor:
             self._fault(int(self.viewpoints[viewpoint]), kind, "skipped" if last else "retried",
                         f"{name}: {message}")
             if last:
-                raise SnapshotSkipped(f"{kind} at {name}: {message}", kind=kind, reached=reached)
+                raise SnapshotSkipped(f"{kind} at {name}: {message}", kind=kind, reached=reached, at_s=at_s())
         raise AssertionError("unreachable")  # pragma: no cover
 
+    def _move_seconds(self, viewpoint: int) -> float:
+        """The arm's seconds for the move just made (its joint-space time, else the model's Cartesian one)."""
+        seconds = getattr(self.world.arm, "last_move_s", None)
+        if seconds is None:
+            return float(self.search.timing.travel_s(self.search.travel_m(self.pose, viewpoint)))
+        return float(seconds)
+
     def observe(self, viewpoint: int, now_s: float = 0.0) -> Reading:
-        """Move, capture, detect at planning viewpoint ``viewpoint`` starting at robot time ``now_s``."""
+        """Move, capture, detect at planning viewpoint ``viewpoint`` starting at robot time ``now_s``; the
+        Reading carries the arm's times (module docstring)."""
         self.attempts += 1
         v = int(viewpoint)
         world_v = int(self.viewpoints[v])
+        timing = getattr(self.world, "timing", self.search.timing)
+        clock = {"now": float(now_s)}
 
         def move() -> CameraPose:
             self.world.set_zoom(world_v)
             return self.world.arm.move_camera(self.world.viewpoint_pose(world_v))
 
         def capture() -> CameraImage:
+            self._advance(clock["now"])
+            clock["now"] += timing.capture_s
             image = self.world.camera.capture()
             problem = image_problem(image)
             if problem is not None:
                 raise _Unusable(problem)
             return image
 
+        self._advance(now_s)
         pose = self._tries(v, "arm", move, reached=False)
-        image = self._tries(v, "camera", capture, reached=True)
+        clock["now"] = now_s + self._move_seconds(v) + timing.settle_s
+        image = self._tries(v, "camera", capture, reached=True, at_s=lambda: clock["now"])
+        picture = clock["now"] - timing.capture_s  # a retried capture is a later picture
         blocks = view_square(self.search, v)
-        detection = self._tries(v, "detector", lambda: self.detector.detect(image, blocks), reached=True)
-        self.records.append(SnapshotRecord(self.attempts, v, world_v, pose, image, detection))
-        timing = self.search.timing
-        picture = now_s + timing.travel_s(self.search.travel_m(self.pose, v)) + timing.settle_s
-        self.pose = v
-        return Reading(SEEN if detection.seen else NOT_SEEN, picture, picture + timing.lag_s)
 
-    def reach(self, plan: ReachPlan) -> bool:
-        """Push at the plan's target (retried on an arm fault); whether the fingertips touched the object."""
-        target = self.world.frame.to_world(np.array(plan.target_m))
-        self.reach_target_m = (float(target[0]), float(target[1]), float(target[2]))
+        def detect() -> Detection:
+            clock["now"] += timing.detect_s
+            return self.detector.detect(image, blocks)
+
+        detection = self._tries(v, "detector", detect, reached=True, at_s=lambda: clock["now"])
+        self.records.append(SnapshotRecord(self.attempts, v, world_v, pose, image, detection, self._scene(),
+                                           getattr(self.world, "truth", None)))
+        self.pose = v
+        return Reading(SEEN if detection.seen else NOT_SEEN, picture, clock["now"])
+
+    def _push_point(self, plan: ReachPlan, start_s: float) -> tuple[np.ndarray, float]:
+        """The world point of the push and the arm's own arrival time there. A static object's point is on the
+        table (the press comes down on whatever stands there); a moving object's is on its line of travel
+        ``HOLD_BELOW_TOP_M`` below its top (at most half its height), and keeps the plan's lead on the
+        object: when the arm arrives later than the plan (its joint-space travel is not the model's), the
+        point moves on along the axis at the plan's speed by the delay (fixed point)."""
+        frame = self.world.frame
+        target = frame.to_world(np.array(plan.target_m, dtype=float))
+        arrival = getattr(self.world.arm, "arrival_s", None)
+        if self.search.is_static or arrival is None:
+            return target, plan.arrive_s
+        known = getattr(self.world, "known_object", None)
+        height = 0.0 if known is None else known.height_m
+        target[2] += height - min(HOLD_BELOW_TOP_M, height / 2)
+        axis = frame.axis_world(self.search.motion.axis)
+        point, arrive = target, plan.arrive_s
+        for _ in range(4):
+            arrive = arrival(point, start_s)
+            point = target + axis * plan.speed_m_s * max(arrive - plan.arrive_s, 0.0)
+        return point, arrive
+
+    def _patience_s(self, plan: ReachPlan) -> float:
+        """How long the arm holds a moving object's push point past its arrival: until the slowest object
+        the scenario allows would have come the planned distance and one block more."""
+        speeds = [v for v in self.search.motion.speeds_m_s if v > 0]
+        distance = max(plan.contact_s - plan.arrive_s, 0.0) * plan.speed_m_s + self.search.lattice.block_m
+        return distance / min(speeds) if speeds else 0.0
+
+    def reach(self, plan: ReachPlan) -> Contact:
+        """Push the object of ``plan`` (retried on an arm fault): from the declaration (``plan.arrive_s -
+        plan.seconds``) the arm brings its fingertips to the push point in its own travel time; a static
+        object is pressed, a moving one waited for on its line of travel (module docstring). Whether the
+        fingertips touched it and the robot clock then (or when the arm gave up)."""
+        start = plan.arrive_s - plan.seconds
+        self._advance(start)
+        point, arrive = self._push_point(plan, start)
+        self.reach_target_m = (float(point[0]), float(point[1]), float(point[2]))
         message = ""
         for attempt in range(self.retries + 1):
             try:
-                self.reach_result = self.world.arm.reach(self.reach_target_m)
-                return bool(self.reach_result.contact)
+                if not hasattr(self.world.arm, "wait_for"):
+                    self.reach_result = self.world.arm.reach(self.reach_target_m)
+                elif self.search.is_static:
+                    self.reach_result = self.world.arm.press(point, start)
+                else:
+                    self.reach_result = self.world.arm.wait_for(point, start, until_s=arrive + self._patience_s(plan))
+                break
             except RobotError as exc:
                 message = f"{type(exc).__name__}: {exc}"
                 self._fault(-1, "reach", "failed" if attempt == self.retries else "retried", message)
-        self.reach_result = ReachResult(False, self.reach_target_m, f"reach failed: {message}")
-        return False
+        else:
+            self.reach_result = ReachResult(False, self.reach_target_m, f"reach failed: {message}")
+        result = self.reach_result
+        at = result.contact_s if result.contact_s is not None else result.end_s
+        self.reach_done_s = plan.contact_s if at is None else float(at)
+        self.scene_push = self._scene()
+        return Contact(bool(result.contact), self.reach_done_s)
 
 
 class _Unusable(Exception):  # noqa: N818
@@ -191,7 +296,11 @@ class _Unusable(Exception):  # noqa: N818
 
 @dataclass
 class RobotEpisode:
-    """One robot search: the episode (on the planning model), the reach, what was removed and recorded."""
+    """One robot search: the episode (on the planning model), the reach, what was removed and recorded.
+
+    ``robot_seconds`` is the arm's clock at the end of the run (the end of its push, when there was one);
+    ``scene_start`` and ``scene_push`` are the third-person views at the start and after the push (when
+    the run recorded them, see :func:`run_robot_search`)."""
 
     episode: Episode
     search: SearchModel
@@ -202,12 +311,18 @@ class RobotEpisode:
     run_id: int | None = None
     reach_target_m: tuple[float, float, float] | None = None
     fault_events: int = 0
+    robot_seconds: float = 0.0
+    scene_start: np.ndarray | None = field(default=None, repr=False)
+    scene_push: np.ndarray | None = field(default=None, repr=False)
 
     def summary(self) -> dict[str, Any]:
-        """The model backend's summary plus ``reached``, ``faults`` and ``removed_viewpoints``."""
+        """The model backend's summary plus ``reached``, ``faults``, ``removed_viewpoints`` and ``contact_s``
+        (the arm's contact time, None without one); ``robot_seconds`` is the arm's clock at the end."""
+        contact = None if self.reach is None else self.reach.contact_s
         return self.episode.summary(self.search) | {
             "reached": self.reached, "faults": len(self.episode.faults),
-            "removed_viewpoints": list(self.removed_viewpoints)}
+            "removed_viewpoints": list(self.removed_viewpoints), "robot_seconds": round(self.robot_seconds, 6),
+            "contact_s": None if contact is None else round(contact, 6)}
 
 
 def _is_planner(planner: Any) -> bool:
@@ -246,9 +361,9 @@ def run_robot_search(search: SearchModel, planner: Planner | PlannerFactory, wor
                      seed: int, log: RunLog | None = None, image_dir: str | Path | None = None,
                      max_snapshots: int | None = None, on_step: Callable[[Step, SnapshotRecord], None] | None = None,
                      on_fault: Callable[[int, int, str, str, str], None] | None = None, retries: int = 1,
-                     planner_name: str | None = None, backend: str = "pybullet", truth: int | None = None
-                     ) -> RobotEpisode:
-    """One search and reach in ``world``.
+                     planner_name: str | None = None, backend: str = "pybullet", truth: int | None = None,
+                     scene_views: bool = False) -> RobotEpisode:
+    """One search and reach in ``world``, the camera starting at the model's home pose.
 
     ``planner`` is a planner for ``search`` or a factory ``SearchModel -> Planner`` (needed when the arm
     cannot reach every viewpoint: the planner must be built on the restricted model). The true
@@ -256,7 +371,8 @@ def run_robot_search(search: SearchModel, planner: Planner | PlannerFactory, wor
     placed in the world with the same generator. ``log`` gets the run, every step (with its image
     under ``image_dir`` when given, else under the log's image folder) and every fault; a
     KeyboardInterrupt marks the run ``interrupted`` and propagates, any other error marks it
-    ``failed``.
+    ``failed``. ``scene_views`` records a third-person view of the world at the start, at every
+    snapshot and after the push (for :func:`save_robot_gif`).
     """
     plan_search, mapping, removed = restrict_to_reachable(search, world.reachable_viewpoints())
     if _is_planner(planner):
@@ -278,24 +394,17 @@ def run_robot_search(search: SearchModel, planner: Planner | PlannerFactory, wor
         for viewpoint in removed:
             log.log_fault(run_id, attempt=0, viewpoint=search.viewpoint_names.index(viewpoint), kind="arm",
                           outcome="removed", message=f"{viewpoint}: not reachable within tolerance")
+    home = getattr(world, "home_pose", None)
+    if home is not None:
+        world.arm.put_camera(home())
     sensor = RobotSensor(plan_search, world, detector, log=log, run_id=run_id, retries=retries, viewpoints=mapping,
-                         on_fault=on_fault)
-    lattice = plan_search.lattice
+                         on_fault=on_fault, scene_views=scene_views)
 
     def step_done(step: Step) -> None:
         record = sensor.last
         assert record is not None and record.attempt == step.attempt
         if log is not None and run_id is not None:
-            marginals = block_marginals(plan_search, step.belief)
-            mode = int(np.argmax(marginals))
-            mode_name = ("absent" if step.belief[plan_search.absent_index] > marginals[mode]
-                         else lattice.block_name(mode))
-            log.log_step(run_id, step=step.index, attempt=step.attempt, viewpoint=record.world_viewpoint,
-                         name=step.name, zoom=step.zoom, pose_m=record.pose.position_m, observation=step.observation,
-                         confidence=record.detection.confidence,
-                         detected_blocks=[lattice.block_name(int(b)) for b in record.detection.blocks],
-                         max_belief=step.max_belief, entropy_bits=step.entropy_bits, mode_block=mode_name,
-                         travel_m=step.travel_m, plan_seconds=step.plan_seconds, image=record.image.rgb)
+            _log_step(log, run_id, plan_search, step, record)
         if on_step is not None:
             on_step(step, record)
 
@@ -310,27 +419,47 @@ def run_robot_search(search: SearchModel, planner: Planner | PlannerFactory, wor
         raise
     finally:
         if log is not None and run_id is not None:
-            if status == "done" and episode is not None:
-                target_block = episode.declaration.target
-                declared = (lattice.block_name(lattice.index(*target_block)) if isinstance(target_block, tuple)
-                            else str(target_block))
-                reach = sensor.reach_result
-                log.finish(run_id, "done", declared=declared,
-                           correct=episode.correct, reached=bool(reach is not None and reach.contact),
-                           detail=f"stopped by the {episode.stopped_by}"
-                                  + ("" if reach is None else f"; reach: {reach.detail}"))
-            else:
-                log.finish(run_id, status, detail="Ctrl-C" if status == "interrupted" else "error")
+            _log_finish(log, run_id, plan_search, episode if status == "done" else None, sensor.reach_result, status)
     assert episode is not None
     reach = sensor.reach_result
+    seconds = max(episode.localize_seconds, sensor.reach_done_s if sensor.reach_done_s is not None
+                  else episode.robot_seconds)
     return RobotEpisode(episode, plan_search, bool(reach is not None and reach.contact), reach, removed,
-                        sensor.records, run_id, sensor.reach_target_m, sensor.fault_count)
+                        sensor.records, run_id, sensor.reach_target_m, sensor.fault_count, seconds,
+                        sensor.scene_start, sensor.scene_push)
+
+
+def _log_step(log: RunLog, run_id: int, search: SearchModel, step: Step, record: SnapshotRecord) -> None:
+    lattice = search.lattice
+    marginals = block_marginals(search, step.belief)
+    mode = int(np.argmax(marginals))
+    mode_name = "absent" if step.belief[search.absent_index] > marginals[mode] else lattice.block_name(mode)
+    log.log_step(run_id, step=step.index, attempt=step.attempt, viewpoint=record.world_viewpoint,
+                 name=step.name, zoom=step.zoom, pose_m=record.pose.position_m, observation=step.observation,
+                 confidence=record.detection.confidence,
+                 detected_blocks=[lattice.block_name(int(b)) for b in record.detection.blocks],
+                 max_belief=step.max_belief, entropy_bits=step.entropy_bits, mode_block=mode_name,
+                 travel_m=step.travel_m, plan_seconds=step.plan_seconds, image=record.image.rgb)
+
+
+def _log_finish(log: RunLog, run_id: int, search: SearchModel, episode: Episode | None, reach: ReachResult | None,
+                status: str) -> None:
+    if episode is None:
+        log.finish(run_id, status, detail="Ctrl-C" if status == "interrupted" else "error")
+        return
+    lattice = search.lattice
+    target = episode.declaration.target
+    declared = lattice.block_name(lattice.index(*target)) if isinstance(target, tuple) else str(target)
+    log.finish(run_id, "done", declared=declared, correct=episode.correct,
+               reached=bool(reach is not None and reach.contact),
+               detail=f"stopped by the {episode.stopped_by}" + ("" if reach is None else f"; reach: {reach.detail}"))
 
 
 def save_robot_gif(robot_episode: RobotEpisode, path: str | Path, seconds_per_frame: float = 0.8) -> Path:
-    """An animated GIF: the camera image beside the belief map
-    (:func:`armsearch.evaluation.figures.save_search_gif`), one frame per step after the prior's; the last
-    frame names the declaration and the reach."""
+    """An animated GIF (:func:`armsearch.evaluation.figures.save_search_gif`): the camera image, the belief
+    map and, when the run recorded them (``run_robot_search(..., scene_views=True)``), a third-person view
+    of the arm and the scene; one frame for the start, one per snapshot and, after a push, one for it. The
+    last frames name the declaration and the reach."""
     from armsearch.evaluation.figures import save_search_gif
 
     search, episode = robot_episode.search, robot_episode.episode
@@ -339,35 +468,55 @@ def save_robot_gif(robot_episode: RobotEpisode, path: str | Path, seconds_per_fr
         raise RobotError(f"{path}: no snapshot was taken, so there is no camera image to animate")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    reach = ("no reach" if robot_episode.reach is None
-             else "reach: contact" if robot_episode.reached else "reach: no contact")
+    reach = robot_episode.reach
+    outcome = ("no reach" if reach is None else
+               f"reach: contact at {reach.contact_s:.1f} s" if robot_episode.reached and reach.contact_s is not None
+               else "reach: contact" if robot_episode.reached else "reach: no contact")
+    if episode.gone:
+        outcome += " (the object left the workspace)"
+    ending = (f"declared {episode.declaration.as_json()} ({'correct' if episode.correct else 'wrong'}) after "
+              f"{episode.snapshots} snapshots, {episode.localize_seconds:.1f} s; {outcome}")
     banners = [f"{search.name}: search in the simulated world",
-               *(f"{search.name}: snapshot {step.index}" for step in episode.steps[:-1]),
-               f"declared {episode.declaration.as_json()} ({'correct' if episode.correct else 'wrong'}) after "
-               f"{episode.snapshots} snapshots; {reach}"]
+               *(f"{search.name}: snapshot {step.index} at {step.picture_s:.1f} s" for step in episode.steps[:-1]),
+               ending]
     titles = [f"camera {step.name}: confidence {record.detection.confidence:.2f} -> {step.observation}"
               for step, record in zip(episode.steps, records, strict=True)]
+    scenes: list[np.ndarray] | None = None
+    scene_titles: list[str] | None = None
+    if robot_episode.scene_start is not None and all(record.scene is not None for record in records):
+        scenes = [robot_episode.scene_start, *(record.scene for record in records)]  # type: ignore[list-item]
+        scene_titles = ["robot at 0.0 s", *(f"robot at {step.picture_s:.1f} s" for step in episode.steps)]
+        if robot_episode.scene_push is not None:
+            scenes.append(robot_episode.scene_push)
+            scene_titles.append(f"the push, until {robot_episode.robot_seconds:.1f} s")
+            banners.append(ending)
+    truths = [episode.truth, *(episode.truth if r.truth is None else r.truth for r in records)]
+    truths += [episode.final_truth if episode.final_truth is not None else truths[-1]] * (len(banners) - len(truths))
     return save_search_gif(search, episode, path, seconds_per_frame,
                            camera_images=[np.asarray(record.image.rgb) for record in records],
-                           camera_titles=titles, banners=banners)
+                           camera_titles=titles, banners=banners, scene_images=scenes, scene_titles=scene_titles,
+                           truths=truths)
 
 
-def build_world_and_detector(search: SearchModel, *, pixels: int = 96, seed: int = 0) -> tuple[Any, Detector]:
-    """The pybullet world of the scenario and the colour/shape detector with the scenario's cue network
-    (``detection.network``; the default network when the scenario has none)."""
+def build_world_and_detector(search: SearchModel, *, pixels: int = 96, seed: int = 0, config: Any = None
+                             ) -> tuple[Any, Detector]:
+    """The pybullet world of the scenario (its scene by :func:`armsearch.robot.scene.scene_name`) and the
+    colour/shape detector of its known object (``world.known_object``: the box, or the coupler's painted
+    pin head; a moving object is seen only over a view block's centre) with the scenario's cue
+    network (``detection.network``; the default network when the scenario has none). ``config`` (a
+    :class:`~armsearch.robot.world.WorldConfig`, default ``WorldConfig(pixels=pixels)``) sets the world."""
     from armsearch.robot.bayesnet import CueNetwork
     from armsearch.robot.detector import ColourShapeDetector
     from armsearch.robot.world import PybulletWorld, WorldConfig
 
-    world = PybulletWorld(search, WorldConfig(pixels=pixels), seed=seed)
+    world = PybulletWorld(search, WorldConfig(pixels=pixels) if config is None else config, seed=seed)
     try:
         tables = search.scenario.detection.network if search.scenario is not None else None
         network = CueNetwork.default() if tables is None else CueNetwork.from_dict(tables)
-        block = search.lattice.block_m
-        length, width = search.scenario.object.size_blocks if search.scenario is not None else (1, 1)
-        detector = ColourShapeDetector(world.frame, (length * block, width * block),
-                                       object_rgb=world.config.object_rgb, network=network,
-                                       object_height_m=world.config.object_height_m)
+        known = world.known_object
+        detector = ColourShapeDetector(world.frame, known.size_m, object_rgb=known.rgb, network=network,
+                                       object_height_m=known.height_m, object_shape=known.shape,
+                                       block_centres=not search.is_static)
     except BaseException:
         world.close()
         raise

@@ -6,8 +6,9 @@ over a block at a height, a picture, and a verdict on the picture. The pybullet 
 :mod:`armsearch.robot.world` implements all three; a real arm needs only these.
 
 Frames: the world frame is the arm's base frame (metres, z up). The camera looks straight down; its
-image ``u`` axis runs along world +x and ``v`` along world -y (image top = +y). See
-:mod:`armsearch.robot.geometry` for the table frame and the pixel <-> table maps.
+image ``u`` axis runs along the table's +x axis and ``v`` along its -y axis (image top = +y; the table
+frame is the world's, or turned about z, see :mod:`armsearch.robot.geometry` for the table frame and
+the pixel <-> table maps).
 """
 
 from __future__ import annotations
@@ -96,11 +97,14 @@ class Detection:
 
 @dataclass(frozen=True)
 class ReachResult:
-    """Whether the end effector touched the object, and where it ended (world frame)."""
+    """Whether the end effector pushed the object, where it ended (world frame), and when (robot clock,
+    seconds): the contact, and the end of the push (None: the arm does not keep time)."""
 
     contact: bool
     position_m: tuple[float, float, float]
     detail: str = ""
+    contact_s: float | None = None
+    end_s: float | None = None
 
 
 @runtime_checkable

@@ -1,38 +1,30 @@
 """A simulated eye-in-hand arm for Silaghi and Zheng, "POMDPs for Robotic Arm Search and Reach to Known
-Objects": a pybullet Franka Panda over a table holding the known object, distractors, and jittered
-colours and lighting.
+Objects": a pybullet Franka Panda over a table, a conveyor or a railway gap holding the known object,
+with a world clock, distractors, and jittered colours and lighting.
 
-The world implements the robot-layer contract of :mod:`armsearch.robot.interfaces`:
-
-* :class:`PandaArm` (an ``Arm``) positions the camera kinematically by inverse kinematics (path
-  planning is the driver's business, paper section 2) and performs the final *reach*: a push down onto
-  the object's centre confirmed by a contact in the simulation, as for the coupler pin of the paper's
-  railway application.
-* :class:`EyeInHandCamera` (a ``Camera``) renders what a downward camera in the hand sees, with the
-  field of view of the current zoom level (section 4, "Zoom of Camera"): the picture from ``height_m``
-  spans exactly the zoom's ``view_blocks`` x ``view_blocks`` square on the table top.
+:class:`PybulletWorld` implements the robot-layer contract of :mod:`armsearch.robot.interfaces` with
+the arm of :mod:`armsearch.robot.arm` (IK moves charged their joint-space time, the push), the cameras
+of :mod:`armsearch.robot.camera` (eye-in-hand pictures, a third-person view) and the scenes of
+:mod:`armsearch.robot.scene` (table, conveyor, railway), built from the bodies of
+:mod:`armsearch.robot.bodies`.
 
 Conventions (shared with :mod:`armsearch.robot.geometry`): world frame = the Panda's base frame, the
-table top at ``table_top_m``, the lattice centred on ``table_centre_xy_m``. The camera sits on the
-hand's z axis ``camera_offset_m`` below the ``panda_hand`` origin, just below the fingertips (the closed
-fingers end 0.116 m below the hand), so hand and fingers are behind the image plane and never in the
-picture; the camera looks along the hand's z axis (straight down), and the image top is the hand's
--y axis, i.e. world +y when the hand is in its downward orientation (u along +x, v along -y).
+table top at ``table_top_m``, the lattice centred on ``table_centre_xy_m`` and turned by
+``table_yaw_deg`` (a moving scene's belt or track runs past the arm, across its front). The camera sits
+on the hand's z axis ``camera_offset_m`` below the ``panda_hand`` origin, just below the fingertips (the
+closed fingers end 0.1165 m below the hand), so hand and fingers are behind the image plane and never in
+the picture; it looks straight down, the image top along the table's +y axis.
 
-Per placement (:meth:`PybulletWorld.place`) the world redraws the distractors -- boxes, cylinders,
-spheres and a twin box of the object's size in other colours, plus one same-colour *decoy* of a very
-different size (a 1.5 cm cube or a flat 3 x 3-block plate) -- on lattice blocks the object does not
-cover, and, with ``jitter``, every colour (+-10 % per channel) and the lighting of pybullet's TINY
-renderer (a coarse ``dim`` / ``normal`` / ``bright`` draw with jittered direction and coefficients).
-
-Two pybullet clients per world, both headless (``p.DIRECT``): the *physics* client holds the Panda,
-the table and the objects (IK, forward kinematics, contacts); the *render* client holds visual twins
-of the table and the objects only. The arm is behind the image plane by construction, and drawing its
-meshes would cost the TINY renderer ~40 ms a frame for nothing, so it is left out of the render client.
-The picture is taken from the camera's actual pose (forward kinematics in the physics client), with a
-half-pixel correction of the projection so that pixel ``(i, j)`` shows the point of its centre
-``(i + 0.5, j + 0.5)`` in the :class:`~armsearch.robot.interfaces.Intrinsics` model. Objects are
-static (mass 0); bodies are pooled and moved rather than recreated (pybullet cannot free shapes).
+The clock. :meth:`PybulletWorld.place` puts the object of a hypothesis at its place at time 0: for a
+drifting scenario at its continuous position (``motion.along_blocks``, the phase included) with its
+speed. :meth:`PybulletWorld.advance_to` moves everything that rides with the object (the box and the
+distractors on the belt and the belt's markings; the carriages, buffers and coupler) at that speed,
+kinematically; :attr:`PybulletWorld.truth` is the hypothesis of the current continuous state (the
+nearest position along the object's line of hypotheses, same speed), "gone" once the object has passed
+the downstream edge of the lattice by more than half a block (``Motion``'s convention). A static
+scenario never moves. Per placement the colours (+-10 % per channel, with ``jitter``) and the lighting
+of pybullet's TINY renderer (a coarse ``dim`` / ``normal`` / ``bright`` draw with jittered direction and
+coefficients) are drawn too.
 
 Fault injection: :attr:`PybulletWorld.faults` (a :class:`Faults`) makes the next IK move, reach,
 capture or detection fail, for the executive's tests.
@@ -42,92 +34,75 @@ from __future__ import annotations
 
 import contextlib
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from types import TracebackType
-from typing import Literal, NamedTuple
+from typing import Literal
 
 import numpy as np
 import pybullet as p
 import pybullet_data
 
 from armsearch.robot import geometry
-from armsearch.robot.interfaces import (
-    ArmFault,
-    CameraFault,
-    CameraImage,
-    CameraPose,
-    DetectorFault,
-    Intrinsics,
-    ReachResult,
-    RobotError,
-    UnreachablePose,
+from armsearch.robot.arm import FINGERTIP_BELOW_HAND_M, REST_POSE, PandaArm
+from armsearch.robot.bodies import BodyPool
+from armsearch.robot.camera import EyeInHandCamera, SceneCamera
+from armsearch.robot.interfaces import CameraPose, DetectorFault, Intrinsics, RobotError
+from armsearch.robot.scene import (
+    DISTRACTOR_COLOURS,
+    DISTRACTOR_KINDS,
+    SCENES,
+    Distractor,
+    Footprint,
+    KnownObject,
+    scene_name,
 )
 from armsearch.search.structured import SearchModel
+from armsearch.search.timing import Timing
 
-#: Lowest point of the closed Panda fingers below the ``panda_hand`` origin (collision AABB), metres.
-FINGERTIP_BELOW_HAND_M = 0.1165
-#: The Panda's "ready" configuration (7 arm joints, 2 fingers closed): the seed and rest pose of IK.
-REST_POSE = (0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4, 0.0, 0.0)
-#: The hand's downward orientation (quaternion x, y, z, w): hand z = world -z, hand -y = world +y.
-DOWN_QUATERNION = (1.0, 0.0, 0.0, 0.0)
-#: Colours of the other-colour distractors (RGB in [0, 1]).
-DISTRACTOR_COLOURS: dict[str, tuple[float, float, float]] = {
-    "red": (0.80, 0.12, 0.10), "blue": (0.12, 0.25, 0.80), "yellow": (0.85, 0.78, 0.12),
-    "orange": (0.90, 0.45, 0.08), "purple": (0.50, 0.15, 0.60), "white": (0.85, 0.85, 0.85),
-}
-DISTRACTOR_KINDS = ("box", "cylinder", "sphere", "twin-box")
+__all__ = ["DISTRACTOR_COLOURS", "DISTRACTOR_KINDS", "FINGERTIP_BELOW_HAND_M", "LIGHTING", "REST_POSE", "Distractor",
+           "Faults", "PybulletWorld", "WorldConfig", "WorldConfigError"]
+
 #: Lighting draws: label -> (probability, brightness scale range) applied to ambient and diffuse.
 LIGHTING: dict[str, tuple[float, tuple[float, float]]] = {
     "dim": (0.25, (0.45, 0.65)), "normal": (0.5, (0.85, 1.05)), "bright": (0.25, (1.2, 1.4)),
 }
 _AMBIENT, _DIFFUSE, _SPECULAR = 0.6, 0.35, 0.02  # near the TINY renderer's defaults (0.6, 0.35, 0.05)
-_TABLE_RGB = (0.55, 0.45, 0.35)
-_DECOY_CUBE_M = 0.015
-_PLATE_HEIGHT_M = 0.005
-_PARKING_Z_M = -10.0  # unused pooled bodies wait here, out of the physics and out of every picture
-# Distractor sizes (metres) come from these few values so that the body pool stays small.
-_BOX_SIDES_M = (0.02, 0.03, 0.04)
-_HEIGHTS_M = (0.015, 0.03, 0.045)
-_RADII_M = (0.01, 0.015, 0.02)
-_ARM_JOINTS = (0, 1, 2, 3, 4, 5, 6)
-_FINGER_JOINTS = (9, 10)
-_HAND_LINK = 8
+Vec3 = tuple[float, float, float]
 
 
 class WorldConfigError(RobotError, ValueError):
     """A :class:`WorldConfig` value is out of range."""
 
 
-class Distractor(NamedTuple):
-    """A distractor on the table: its kind, colour (as rendered, after jitter), centre (world, metres),
-    the lattice blocks it stands on, its size (x, y, z extents in metres) and its pybullet body id (as in
-    :attr:`EyeInHandCamera.last_segmentation`)."""
-
-    kind: str
-    rgb: tuple[float, float, float]
-    centre_m: tuple[float, float, float]
-    blocks: tuple[int, ...]
-    size_m: tuple[float, float, float]
-    body: int
-
-
 @dataclass(frozen=True)
 class WorldConfig:
-    """Settings of the simulated world (metres, RGB in [0, 1]).
+    """Settings of the simulated world (metres, seconds, RGB in [0, 1]).
 
-    ``decoy`` is the same-colour object of a very different size the detector must reject: ``"cube"``
-    (a 1.5 cm cube), ``"plate"`` (a flat 3 x 3-block plate, 5 mm thick) or ``"none"``. ``camera_offset_m``
-    puts the camera that far below the ``panda_hand`` origin along the hand's z axis; it must clear the
-    fingertips (0.1165 m) so that the fingers stay out of the picture. ``table_margin_m`` is the table
-    beyond the lattice on every side (the widest zoom looks past the lattice edge).
+    ``scene``: ``"table"``, ``"conveyor"``, ``"railway"`` or ``"auto"`` (static: table; a drifting
+    one-block object: railway; any other drifting object: conveyor). ``table_yaw_deg`` turns the
+    lattice about the vertical (None: 90 degrees for a drifting scenario, so that the belt or track runs
+    past the arm, 0 for a static one). ``decoy`` is the same-colour object of a very different size the
+    detector must reject on a table or a belt: ``"cube"`` (a 1.5 cm cube), ``"plate"`` (a flat 3 x
+    3-block plate, 5 mm thick) or ``"none"``. ``object_rgb`` paints the box, ``pin_rgb`` the coupler's pin
+    head. ``camera_offset_m`` puts the camera that far below the ``panda_hand`` origin along the hand's z
+    axis; it must clear the fingertips (0.1165 m) so that the fingers stay out of the picture.
+    ``table_margin_m`` is the table beyond the lattice on every side (the widest zoom looks past the
+    lattice edge). ``velocity_scaling`` is the fraction of the Panda's joint velocity and acceleration
+    limits its moves use; ``scene_pixels`` the (width, height) of the third-person view. ``settle_s``,
+    ``capture_s`` and ``detect_s`` are the arm's settling after a move, the camera's capture and the
+    detector's seconds (None: the scenario's ``[timing]`` values): the world's own, whatever timing a
+    planning model assumes.
     """
 
     pixels: int = 96
     table_centre_xy_m: tuple[float, float] = (0.5, 0.0)
     table_top_m: float = 0.0
     table_margin_m: float = 0.15
+    table_yaw_deg: float | None = None
+    scene: Literal["auto", "table", "conveyor", "railway"] = "auto"
     object_height_m: float = 0.03
     object_rgb: tuple[float, float, float] = (0.1, 0.7, 0.15)
+    pin_rgb: tuple[float, float, float] = (0.95, 0.75, 0.05)
     n_distractors: int = 3
     decoy: Literal["cube", "plate", "none"] = "cube"
     jitter: bool = True
@@ -137,6 +112,11 @@ class WorldConfig:
     near_m: float = 0.01
     far_m: float = 2.0
     shadows: bool = False
+    velocity_scaling: float = 0.5
+    scene_pixels: tuple[int, int] = (200, 150)
+    settle_s: float | None = None
+    capture_s: float | None = None
+    detect_s: float | None = None
 
     def __post_init__(self) -> None:
         problems = []
@@ -145,12 +125,16 @@ class WorldConfig:
         if not (self.object_height_m > 0 and self.table_margin_m >= 0):
             problems.append("object_height_m must be > 0 and table_margin_m >= 0, got "
                             f"{self.object_height_m} and {self.table_margin_m}")
-        if len(self.object_rgb) != 3 or not all(0.0 <= c <= 1.0 for c in self.object_rgb):
-            problems.append(f"object_rgb must be three values in [0, 1], got {self.object_rgb}")
+        for name in ("object_rgb", "pin_rgb"):
+            rgb = getattr(self, name)
+            if len(rgb) != 3 or not all(0.0 <= c <= 1.0 for c in rgb):
+                problems.append(f"{name} must be three values in [0, 1], got {rgb}")
         if int(self.n_distractors) != self.n_distractors or self.n_distractors < 0:
             problems.append(f"n_distractors must be an integer >= 0, got {self.n_distractors}")
         if self.decoy not in ("cube", "plate", "none"):
             problems.append(f"decoy must be 'cube', 'plate' or 'none', got {self.decoy!r}")
+        if self.scene not in ("auto", "table", "conveyor", "railway"):
+            problems.append(f"scene must be 'auto', 'table', 'conveyor' or 'railway', got {self.scene!r}")
         if not (self.ik_tolerance_m > 0 and self.ik_tolerance_deg > 0):
             problems.append(f"ik_tolerance_m and ik_tolerance_deg must be > 0, got {self.ik_tolerance_m} and "
                             f"{self.ik_tolerance_deg}")
@@ -160,6 +144,13 @@ class WorldConfig:
                             f"{FINGERTIP_BELOW_HAND_M}")
         if not 0 < self.near_m < self.far_m:
             problems.append(f"need 0 < near_m < far_m, got {self.near_m} and {self.far_m}")
+        for name in ("settle_s", "capture_s", "detect_s"):
+            value = getattr(self, name)
+            if value is not None and not (np.isfinite(value) and value >= 0):
+                problems.append(f"{name} must be None or seconds >= 0, got {value}")
+        if not 0 < self.velocity_scaling <= 1:
+            problems.append(f"velocity_scaling is a fraction of the Panda's limits in (0, 1], got "
+                            f"{self.velocity_scaling}")
         if problems:
             raise WorldConfigError("WorldConfig: " + "; ".join(problems))
 
@@ -169,9 +160,10 @@ class Faults:
     """Fault injection for tests: each counter makes that many next calls fail, one failure per call.
 
     ``ik``: :meth:`PandaArm.move_camera` raises :class:`UnreachablePose`; ``reach``: :meth:`PandaArm.reach`
-    raises :class:`ArmFault`; ``black_image`` / ``empty_image``: :meth:`EyeInHandCamera.capture` gets an
-    all-black / a 0 x 0 picture (and so raises :class:`CameraFault`); ``detector``: for a detector
-    wrapper, which calls :meth:`raise_if` with ``"detector"`` (raises :class:`DetectorFault`).
+    and :meth:`PandaArm.intercept` raise :class:`ArmFault`; ``black_image`` / ``empty_image``:
+    :meth:`EyeInHandCamera.capture` gets an all-black / a 0 x 0 picture (and so raises
+    :class:`CameraFault`); ``detector``: for a detector wrapper, which calls :meth:`raise_if` with
+    ``"detector"`` (raises :class:`DetectorFault`).
     """
 
     ik: int = 0
@@ -212,7 +204,9 @@ class Faults:
 
 
 @dataclass
-class _Lighting:
+class Lighting:
+    """The TINY renderer's light of the current placement (``label`` is the coarse draw)."""
+
     label: str = "normal"
     direction: tuple[float, float, float] = (0.3, 0.2, 1.0)
     ambient: float = _AMBIENT
@@ -221,233 +215,64 @@ class _Lighting:
     colour: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
 
-class PandaArm:
-    """The Panda positioning its hand camera by IK (kinematic, ``resetJointState``) and pushing by
-    position control (:meth:`reach`). Implements :class:`armsearch.robot.interfaces.Arm`."""
+@dataclass(frozen=True)
+class Track:
+    """Where the placed hypothesis goes: its line of hypotheses (same speed, shape and cross position;
+    ``start`` .. ``start + length - 1``), positions per block, the anchor along the axis at time 0 (blocks)
+    and the speed (m/s). ``hypothesis`` is what was placed (absent, gone or static: it never changes)."""
 
-    def __init__(self, world: PybulletWorld) -> None:
-        self._world = world
-        self._cid = world.client
-        self.body = p.loadURDF("franka_panda/panda.urdf", [0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0],
-                               useFixedBase=True, physicsClientId=self._cid)
-        self._joints = _ARM_JOINTS + _FINGER_JOINTS
-        info = [p.getJointInfo(self.body, j, physicsClientId=self._cid) for j in self._joints]
-        self._lower = np.array([i[8] for i in info])
-        self._upper = np.array([i[9] for i in info])
-        self._forces = np.array([max(float(i[10]), 20.0) for i in info])
-        n_links = p.getNumJoints(self.body, physicsClientId=self._cid)
-        self._link_names = {j: p.getJointInfo(self.body, j, physicsClientId=self._cid)[12].decode()
-                            for j in range(n_links)}
-        self._link_names[-1] = "panda_link0"
-        self.travel_m = 0.0
-        self.set_joints(np.asarray(REST_POSE))
-        self._reach_cache: dict[tuple[float, float, float], bool] = {}
+    hypothesis: int
+    moving: bool = False
+    start: int = 0
+    length: int = 0
+    resolution: int = 1
+    along0: float = 0.0
+    speed_m_s: float = 0.0
+    block_m: float = 1.0
+    gone: int = -1
 
-    # -- kinematics -----------------------------------------------------------------------------------
-    @property
-    def joint_positions(self) -> np.ndarray:
-        """Positions of the 7 arm joints and 2 finger joints (radians, metres)."""
-        states = p.getJointStates(self.body, self._joints, physicsClientId=self._cid)
-        return np.array([s[0] for s in states])
+    @classmethod
+    def of(cls, search: SearchModel, hypothesis: int, offset: float = 0.0) -> Track:
+        """The track of ``hypothesis``, its anchor ``offset`` (in 1 / resolution of a block, in [-0.5, 0.5))
+        from the hypothesis' position."""
+        motion = search.motion
+        if motion.is_static or hypothesis >= motion.n_live:
+            return cls(hypothesis)
+        h = np.array([hypothesis])
+        along0 = float(motion.along_blocks(h)[0])
+        r = motion.resolution
+        placement = int(motion.placement[hypothesis])
+        pl, lat = search.placements, search.lattice
+        size = int(pl.width[placement]) if motion.axis == "cols" else int(pl.height[placement])
+        n_along = (lat.cols if motion.axis == "cols" else lat.rows) - size + 1
+        u0 = int(np.floor((along0 + 0.5) * r))
+        return cls(hypothesis, True, hypothesis - u0, n_along * r, r, along0 + offset / r,
+                   float(motion.speeds_of(h)[0]), lat.block_m, int(search.gone_index))  # type: ignore[arg-type]
 
-    def set_joints(self, q: np.ndarray) -> None:
-        """Put the joints at ``q`` (9 values) with zero velocity."""
-        for j, x in zip(self._joints, q, strict=True):
-            p.resetJointState(self.body, j, float(x), 0.0, physicsClientId=self._cid)
+    def along(self, t: float) -> float:
+        """The anchor along the axis at time ``t`` (blocks; block centres at integers)."""
+        return self.along0 + self.speed_m_s * t / self.block_m
 
-    def camera_state(self) -> tuple[np.ndarray, np.ndarray]:
-        """The camera's actual position (3,) and orientation matrix (3, 3) (columns: camera x, y, z =
-        the hand's axes) by forward kinematics."""
-        state = p.getLinkState(self.body, _HAND_LINK, computeForwardKinematics=True, physicsClientId=self._cid)
-        rot = np.array(p.getMatrixFromQuaternion(state[5])).reshape(3, 3)
-        return np.asarray(state[4]) + rot[:, 2] * self._world.config.camera_offset_m, rot
-
-    @property
-    def camera_pose(self) -> CameraPose:
-        pos, _ = self.camera_state()
-        return CameraPose((float(pos[0]), float(pos[1]), float(pos[2])))
-
-    def _solve(self, target_m: np.ndarray, seed: np.ndarray | None = None) -> tuple[float, float]:
-        """IK for the camera at ``target_m`` looking down. Without ``seed``: from the rest pose, one
-        null-space pass (keeps the arm near the rest pose, tidy) then plain refinements; with ``seed``
-        (joint positions near the answer): plain refinements from there. Leaves the joints at the
-        solution; returns (position error in metres, tilt from straight down in degrees)."""
-        hand = np.asarray(target_m, dtype=float) + np.array([0.0, 0.0, self._world.config.camera_offset_m])
-        self.set_joints(np.asarray(REST_POSE) if seed is None else seed)
-        err, tilt = np.inf, 180.0
-        for it in range(6):
-            extra = {}
-            if it == 0 and seed is None:
-                extra = dict(lowerLimits=self._lower.tolist(), upperLimits=self._upper.tolist(),
-                             jointRanges=(self._upper - self._lower).tolist(), restPoses=list(REST_POSE))
-            q = p.calculateInverseKinematics(self.body, _HAND_LINK, hand.tolist(), DOWN_QUATERNION,
-                                             maxNumIterations=100, residualThreshold=1e-6,
-                                             physicsClientId=self._cid, **extra)
-            q = np.clip(np.asarray(q), self._lower, self._upper)
-            q[7:] = 0.0
-            self.set_joints(q)
-            pos, rot = self.camera_state()
-            err = float(np.linalg.norm(pos - target_m))
-            tilt = float(np.degrees(np.arccos(np.clip(-rot[2, 2], -1.0, 1.0))))
-            if err < 1e-4:
-                break
-        return err, tilt
-
-    def _within(self, err: float, tilt: float) -> bool:
-        cfg = self._world.config
-        return err <= cfg.ik_tolerance_m and tilt <= cfg.ik_tolerance_deg
-
-    def move_camera(self, pose: CameraPose) -> CameraPose:
-        """Bring the camera to ``pose`` looking down; the reached pose (forward kinematics), or
-        :class:`UnreachablePose` (joints unchanged) when IK misses the tolerance."""
-        target = pose.array
-        if self._world.faults.take("ik"):
-            raise UnreachablePose(f"camera pose {_fmt(pose.position_m)}: injected IK failure "
-                                  "(world.faults.ik); clear the fault or retry")
-        before = self.joint_positions
-        start, _ = self.camera_state()
-        err, tilt = self._solve(target)
-        if not self._within(err, tilt):
-            self.set_joints(before)
-            cfg = self._world.config
-            raise UnreachablePose(
-                f"camera pose {_fmt(pose.position_m)} is out of the Panda's reach: IK gets within "
-                f"{err * 1000:.1f} mm, tilted {tilt:.1f} deg from straight down (tolerance "
-                f"{cfg.ik_tolerance_m * 1000:.1f} mm, {cfg.ik_tolerance_deg:.1f} deg); move the table "
-                "(WorldConfig.table_centre_xy_m) or lower the zoom heights, or drop this viewpoint "
-                "(reachable_viewpoints)")
-        reached = self.camera_pose
-        self.travel_m += float(np.linalg.norm(reached.array - start))
-        return reached
-
-    def can_reach(self, pose: CameraPose) -> bool:
-        """Whether IK puts the camera within tolerance of ``pose`` (cached; joints restored)."""
-        key = tuple(round(float(x), 9) for x in pose.position_m)
-        if key not in self._reach_cache:
-            before = self.joint_positions
-            self._reach_cache[key] = self._within(*self._solve(pose.array))
-            self.set_joints(before)
-        return self._reach_cache[key]
-
-    # -- the push --------------------------------------------------------------------------------------
-    def reach(self, target_m: tuple[float, float, float], *, approach_m: float = 0.10,
-              depth_m: float = 0.03, step_m: float = 0.004, steps_per_waypoint: int = 8) -> ReachResult:
-        """Push down onto ``target_m``: the fingertip point (the camera point, at the fingertip plane) goes
-        ``approach_m`` above the target, then descends under position control (``stepSimulation``) in
-        ``step_m`` waypoints until an arm link touches the known object, or until ``depth_m`` below the
-        target (never closer than 5 mm to the table top). Contact with a distractor or the table does not
-        count."""
-        if self._world.faults.take("reach"):
-            raise ArmFault(f"reach to {_fmt(target_m)}: injected arm fault (world.faults.reach); retry")
-        world = self._world
-        target = np.asarray(target_m, dtype=float)
-        top = world.config.table_top_m
-        start_z = target[2] + approach_m
-        stop_z = max(target[2] - depth_m, top + 0.005)
-        if stop_z >= start_z:
-            raise ArmFault(f"reach to {_fmt(target_m)}: the target lies below the table top ({top} m); "
-                           "aim at a point on or above the table")
-        waypoints = np.arange(start_z, stop_z - 1e-9, -step_m)
-        if waypoints[-1] > stop_z:
-            waypoints = np.append(waypoints, stop_z)
-        self.move_camera(CameraPose((float(target[0]), float(target[1]), float(start_z))))
-        start_q = self.joint_positions
-        goals = [start_q]
-        for z in waypoints[1:]:
-            self._solve(np.array([target[0], target[1], z]), seed=goals[-1])
-            goals.append(self.joint_positions)
-        self.set_joints(start_q)
-        cid = self._cid
-        before, _ = self.camera_state()
-        touched: set[str] = set()
-        links: set[str] = set()
-        for goal in goals[1:]:
-            p.setJointMotorControlArray(self.body, list(self._joints), p.POSITION_CONTROL,
-                                        targetPositions=goal.tolist(), forces=self._forces.tolist(),
-                                        physicsClientId=cid)
-            for _ in range(steps_per_waypoint):
-                p.stepSimulation(physicsClientId=cid)
-                if world.object_body is not None:
-                    points = p.getContactPoints(bodyA=self.body, bodyB=world.object_body, physicsClientId=cid)
-                    links.update(self._link_names[pt[3]] for pt in points)
-                    if links:
-                        break
-                for body, kind in world._distractor_bodies.items():
-                    if p.getContactPoints(bodyA=self.body, bodyB=body, physicsClientId=cid):
-                        touched.add(kind)
-            if links:
-                break
-        p.setJointMotorControlArray(self.body, list(self._joints), p.VELOCITY_CONTROL,
-                                    targetVelocities=[0.0] * len(self._joints), forces=[0.0] * len(self._joints),
-                                    physicsClientId=cid)
-        end, _ = self.camera_state()
-        self.travel_m += float(np.linalg.norm(end - before))
-        position = (float(end[0]), float(end[1]), float(end[2]))
-        contact = bool(links)
-        if contact:
-            detail = (f"contact with the object ({', '.join(sorted(links))}) with the fingertip plane "
-                      f"{end[2] - top:.3f} m above the table")
-        else:
-            detail = f"no contact with the object down to {end[2] - top:.3f} m above the table"
-            if touched:
-                detail += f" (touched a distractor: {', '.join(sorted(touched))})"
-        return ReachResult(contact, position, detail)
-
-
-class EyeInHandCamera:
-    """The downward camera at the fingertip plane of the hand. Implements
-    :class:`armsearch.robot.interfaces.Camera`. ``intrinsics`` is the current zoom's (set by
-    :meth:`PybulletWorld.set_zoom`; initially viewpoint 0's); ``last_segmentation`` keeps the physics body
-    id under every pixel of the last picture (ground truth for tests and calibration; -1 = background)."""
-
-    def __init__(self, world: PybulletWorld, intrinsics: Intrinsics) -> None:
-        self._world = world
-        self.intrinsics = intrinsics
-        self.last_segmentation: np.ndarray | None = None
-
-    def capture(self) -> CameraImage:
-        """Render the view from the camera's actual pose; :class:`CameraFault` on an empty or black image."""
-        world, cfg = self._world, self._world.config
-        pos, rot = world.arm.camera_state()
-        intr = self.intrinsics
-        view = p.computeViewMatrix(pos.tolist(), (pos + rot[:, 2]).tolist(), (-rot[:, 1]).tolist(),
-                                   physicsClientId=world.render_client)
-        proj = list(p.computeProjectionMatrixFOV(intr.vertical_fov_deg, intr.width / intr.height, cfg.near_m,
-                                                 cfg.far_m, physicsClientId=world.render_client))
-        # The TINY renderer samples pixel (i, j) at (u, v) = (i, j + 1); shift by half a pixel so that it samples
-        # the pixel centres (i + 0.5, j + 0.5) of the Intrinsics model (checked against geometry in the tests).
-        proj[8] += 1.0 / intr.width
-        proj[9] += 1.0 / intr.height
-        light = world._lighting
-        _, _, rgba, _, seg = p.getCameraImage(
-            intr.width, intr.height, view, proj, lightDirection=list(light.direction), lightColor=list(light.colour),
-            shadow=int(cfg.shadows), lightAmbientCoeff=light.ambient, lightDiffuseCoeff=light.diffuse,
-            lightSpecularCoeff=light.specular, renderer=p.ER_TINY_RENDERER, physicsClientId=world.render_client)
-        rgb = np.asarray(rgba, dtype=np.uint8).reshape(intr.height, intr.width, 4)[..., :3].copy()
-        self.last_segmentation = world.segmentation_to_bodies(np.asarray(seg).reshape(intr.height, intr.width))
-        pose = CameraPose((float(pos[0]), float(pos[1]), float(pos[2])))
-        if world.faults.take("empty_image"):
-            rgb = np.zeros((0, 0, 3), dtype=np.uint8)
-        if world.faults.take("black_image"):
-            rgb = np.zeros_like(rgb)
-        if rgb.size == 0:
-            raise CameraFault(f"camera at {_fmt(pose.position_m)} returned an empty picture ({rgb.shape}); "
-                              "retry the capture")
-        if int(rgb.max()) < 8:
-            raise CameraFault(f"camera at {_fmt(pose.position_m)} returned a black picture (max value "
-                              f"{int(rgb.max())}); check the lighting or retry the capture")
-        return CameraImage(rgb, intr, pose)
+    def truth(self, t: float) -> int:
+        if not self.moving:
+            return self.hypothesis
+        u = int(np.floor((self.along(t) + 0.5) * self.resolution))
+        return self.gone if u >= self.length else self.start + max(u, 0)
 
 
 class PybulletWorld:
-    """A Panda, a table with the lattice of ``search``, the known object and distractors, in its own two
-    headless pybullet clients (``client`` for physics, ``render_client`` for pictures; several worlds may
-    coexist). ``seed`` seeds the draws of :meth:`place` when it is given no ``rng``."""
+    """A Panda and the scene of ``search`` (table, conveyor or railway, :mod:`armsearch.robot.scene`) in
+    its own two headless pybullet clients (``client`` for physics, ``render_client`` for pictures; several
+    worlds may coexist), with a clock (:attr:`now_s`, :meth:`advance_to`). ``seed`` seeds the draws of
+    :meth:`place` when it is given no ``rng``."""
 
     def __init__(self, search: SearchModel, config: WorldConfig | None = None, *, seed: int = 0) -> None:
         self.search = search
         self.config = cfg = config if config is not None else WorldConfig()
-        self.frame = geometry.TableFrame.centred_at(search, cfg.table_centre_xy_m, cfg.table_top_m)
+        self.scene_name = scene_name(search, cfg.scene)
+        yaw = cfg.table_yaw_deg if cfg.table_yaw_deg is not None else (0.0 if search.is_static else 90.0)
+        self.frame = geometry.TableFrame.centred_at(search, cfg.table_centre_xy_m, cfg.table_top_m, yaw)
+        self.motion_axis = search.motion.axis
         self.faults = Faults()
         self._rng = np.random.default_rng(seed)
         self.client = p.connect(p.DIRECT)
@@ -455,27 +280,32 @@ class PybulletWorld:
         self._finalizer = weakref.finalize(self, _disconnect, self.client, self.render_client)
         p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
         p.setGravity(0.0, 0.0, -9.81, physicsClientId=self.client)
-        self._twins: dict[int, tuple[int, int]] = {}  # physics body -> (render twin, collision shape)
-        self._physics_id: dict[int, int] = {}  # render twin -> physics body
-        self._pool: dict[tuple, list[int]] = {}  # geometry -> bodies of that geometry
-        self._in_use: set[int] = set()
-        self._lighting = _Lighting()
+        self.pool = BodyPool(self.client, self.render_client)
+        self.light = Lighting()
+        self.now_s = 0.0
         self.object_body: int | None = None
-        self._distractor_bodies: dict[int, str] = {}
+        self._fixed_kinds: dict[int, str] = {}  # the scene's fixed bodies -> kind
+        self._moving_kinds: dict[int, str] = {}  # this placement's bodies other than the object -> kind
         self._distractors: list[Distractor] = []
-        self._truth = search.absent_index
-        self._object_centre: tuple[float, float, float] | None = None
-        self._object_rgb = tuple(cfg.object_rgb)
+        self._riders: list[tuple[int, np.ndarray, tuple[float, float, float, float]]] = []
+        self._marks: list[tuple[int, np.ndarray, float, tuple[float, float]]] = []
+        self._track = Track(search.absent_index)
+        self._speed = 0.0
+        self._object_rgb: Vec3 = tuple(cfg.object_rgb)  # type: ignore[assignment]
         self.arm = PandaArm(self)
         lat = search.lattice
         half = (lat.cols * lat.block_m / 2 + cfg.table_margin_m, lat.rows * lat.block_m / 2 + cfg.table_margin_m, 0.01)
         cx, cy = cfg.table_centre_xy_m
-        self.table_body = self._body("box", half, _TABLE_RGB, (cx, cy, cfg.table_top_m - 0.01))
+        scene_type = SCENES[self.scene_name]
+        self.table_body = self.pool.create("box", half, scene_type.surface_rgb, (cx, cy, cfg.table_top_m - 0.01),
+                                           self.frame.quaternion)
+        self.scene = scene_type(self)
         self.camera = EyeInHandCamera(self, self.intrinsics(0))
+        self._scene_camera: SceneCamera | None = None
 
     # -- lifecycle ------------------------------------------------------------------------------------------
     def close(self) -> None:
-        """Disconnect the pybullet client (idempotent)."""
+        """Disconnect the pybullet clients (idempotent)."""
         self._finalizer()
 
     def __enter__(self) -> PybulletWorld:
@@ -488,6 +318,20 @@ class PybulletWorld:
     # -- geometry of the viewpoints ---------------------------------------------------------------------------
     def viewpoint_pose(self, viewpoint: int) -> CameraPose:
         return geometry.viewpoint_pose(self.search, self.frame, viewpoint)
+
+    @property
+    def timing(self) -> Timing:
+        """The world's own seconds: the scenario's ``[timing]`` with the config's ``settle_s``, ``capture_s``
+        and ``detect_s`` where given (a move's travel is the arm's joint-space time, not this speed)."""
+        cfg, timing = self.config, self.search.timing
+        return replace(timing, **{name: getattr(cfg, name) for name in ("settle_s", "capture_s", "detect_s")
+                                  if getattr(cfg, name) is not None})
+
+    def home_pose(self) -> CameraPose:
+        """The camera's pose at the start of a search: the planning model's home (``search.home_m``)."""
+        home = self.search.home_m
+        xyz = self.frame.to_world(np.asarray(home[:2], dtype=float))
+        return CameraPose((float(xyz[0]), float(xyz[1]), self.frame.table_top_m + float(home[2])))
 
     def intrinsics(self, viewpoint: int) -> Intrinsics:
         return geometry.viewpoint_intrinsics(self.search, viewpoint, self.config.pixels)
@@ -506,21 +350,58 @@ class PybulletWorld:
         finally:
             self.arm.set_joints(before)
 
+    def scene_image(self) -> np.ndarray:
+        """A third-person picture of the arm and the scene now (RGB, ``config.scene_pixels``)."""
+        if self._scene_camera is None:
+            self._scene_camera = SceneCamera(self, *self.config.scene_pixels)
+        return self._scene_camera.render()
+
     # -- the scene ----------------------------------------------------------------------------------------------
     @property
+    def known_object(self) -> KnownObject:
+        """The look of the known object (shape, size, top height, colour) the detector needs."""
+        return self.scene.known()
+
+    @property
     def truth(self) -> int:
-        """The current hypothesis (placement index, or ``search.absent_index``)."""
-        return self._truth
+        """The hypothesis of the current state (placement index, or (speed, placement, phase) of a drifting
+        scenario; ``search.absent_index``, ``search.gone_index``)."""
+        return self._track.truth(self.now_s)
+
+    @property
+    def object_gone(self) -> bool:
+        """Whether the object has left the reachable zone (the truth is "gone")."""
+        return self.search.gone_index is not None and self.truth == self.search.gone_index
+
+    def object_passed(self, point_m: np.ndarray, margin_m: float = 0.03) -> bool:
+        """Whether the known object can no longer reach the world point ``point_m`` on its way: absent, gone,
+        or its rear edge more than ``margin_m`` past the point along the motion axis (simulation bookkeeping
+        for a push that waits: nothing can touch the fingers after that)."""
+        if self.object_body is None or self.object_gone:
+            return True
+        if not self._track.moving:
+            return False
+        axis = 0 if self.motion_axis == "cols" else 1
+        rear_m = self._track.along(self.now_s) * self.search.lattice.block_m
+        return bool(rear_m > float(self.frame.to_table(np.asarray(point_m, dtype=float))[axis]) + margin_m)
+
+    @property
+    def speed_m_s(self) -> float:
+        """The speed of whatever rides with the object (the belt, the carriages), m/s."""
+        return self._speed
 
     @property
     def object_centre_m(self) -> tuple[float, float, float] | None:
-        """Centre of the object's box (world, metres), None when absent."""
-        return self._object_centre
+        """Centre of the known object's body now (world, metres), None when absent."""
+        if self.object_body is None:
+            return None
+        pos, _ = p.getBasePositionAndOrientation(self.object_body, physicsClientId=self.client)
+        return (float(pos[0]), float(pos[1]), float(pos[2]))
 
     @property
     def object_rgb(self) -> tuple[float, float, float]:
         """The object's colour as rendered (after jitter)."""
-        return self._object_rgb  # type: ignore[return-value]
+        return self._object_rgb
 
     @property
     def distractors(self) -> list[Distractor]:
@@ -530,93 +411,101 @@ class PybulletWorld:
     @property
     def lighting(self) -> str:
         """The coarse label of the current lighting draw: ``"dim"``, ``"normal"`` or ``"bright"``."""
-        return self._lighting.label
+        return self.light.label
 
-    def place(self, hypothesis: int, rng: np.random.Generator | None = None) -> None:
-        """Put the object on the blocks of placement ``hypothesis`` (or remove it for the absent
-        hypothesis), redraw the distractors on free blocks and, with ``jitter``, colours and lighting.
-        ``rng`` (default: the world's own, seeded generator) makes every draw."""
-        search, cfg = self.search, self.config
+    def place(self, hypothesis: int, rng: np.random.Generator | None = None, *, within_cell: bool = False) -> None:
+        """Put the object of ``hypothesis`` at its place at time 0 (or none for absent and gone), redraw the
+        distractors on free blocks and, with ``jitter``, colours and lighting; a drifting scene gets the
+        hypothesis' speed (absent, gone: one drawn from the speed prior). ``rng`` (default: the world's own,
+        seeded generator) makes every draw. ``within_cell`` puts a drifting object anywhere (uniformly) among
+        the positions whose nearest hypothesis is ``hypothesis``, not at its exact position (calibration:
+        a moving object is seen at every position)."""
+        search = self.search
         if not 0 <= int(hypothesis) < search.n_hypotheses:
             raise RobotError(f"place: hypothesis {hypothesis} is out of range 0..{search.n_hypotheses - 1} "
                              f"({search.placements.n_placements} placements, absent = {search.absent_index})")
         rng = self._rng if rng is None else rng
-        self._park_all()
-        self.object_body, self._distractor_bodies, self._distractors = None, {}, []
-        self._object_centre = None
-        lat, b = search.lattice, search.lattice.block_m
-        free = np.ones(lat.shape, dtype=bool)
-        self._truth = int(hypothesis)
-        self._object_rgb = self._jitter_rgb(cfg.object_rgb, rng)
-        if hypothesis != search.absent_index:
-            pl = search.placements
-            top, left, h, w = (int(a[hypothesis]) for a in (pl.top, pl.left, pl.height, pl.width))
-            free[top:top + h, left:left + w] = False
-            centre = self.frame.to_world(np.array([(left + w / 2) * b, (top + h / 2) * b]))
-            centre[2] += cfg.object_height_m / 2
-            self.object_body = self._acquire("box", (w * b / 2, h * b / 2, cfg.object_height_m / 2), self._object_rgb,
-                                          tuple(centre))
-            self._object_centre = (float(centre[0]), float(centre[1]), float(centre[2]))
-        self._scatter(free, rng)
+        self.pool.park_all()
+        self.object_body, self._distractors, self._riders, self._moving_kinds = None, [], [], {}
+        self.now_s = 0.0
+        offset = float(rng.uniform(-0.5, 0.5)) if within_cell and not search.is_static else 0.0
+        self._track = Track.of(search, int(hypothesis), offset)
+        self._object_rgb = self.jitter_rgb(self.scene.known().rgb, rng)
+        free = np.ones(search.lattice.shape, dtype=bool)
+        footprint = self._footprint(int(hypothesis))
+        if footprint is not None:
+            free &= ~footprint.blocks_mask(search.lattice.shape, search.lattice.block_m)
+            self.object_body = self.scene.place_object(footprint, self._object_rgb, rng)
+        self.scene.scatter(free, rng)
         self._draw_lighting(rng)
-        p.changeVisualShape(self._twins[self.table_body][0], -1, rgbaColor=[*self._jitter_rgb(_TABLE_RGB, rng), 1.0],
-                            physicsClientId=self.render_client)
+        self.pool.recolour(self.table_body, self.jitter_rgb(self.scene.surface_rgb, rng))
+        self._speed = self._track.speed_m_s
+        if not search.is_static and not self._track.moving:
+            self._speed = float(rng.choice(search.motion.speeds_m_s, p=search.motion.speed_probabilities))
+        self._move_riders(force=True)
 
-    def _scatter(self, free: np.ndarray, rng: np.random.Generator) -> None:
-        cfg, b = self.config, self.search.lattice.block_m
-        size = self.search.placements.size_blocks
-        # the decoy first: a 3 x 3 plate needs the room before the others fragment the free blocks
-        specs: list[tuple[str, tuple[float, float, float]]] = []
-        if cfg.decoy != "none":
-            specs.append((f"decoy-{cfg.decoy}", tuple(cfg.object_rgb)))
-        names = list(DISTRACTOR_COLOURS)
-        for _ in range(int(cfg.n_distractors)):
-            specs.append((DISTRACTOR_KINDS[int(rng.integers(len(DISTRACTOR_KINDS)))],
-                          DISTRACTOR_COLOURS[names[int(rng.integers(len(names)))]]))
-        for kind, base_rgb in specs:
-            if kind == "twin-box":
-                fh, fw = (size[1], size[0]) if rng.random() < 0.5 else (size[0], size[1])
-            elif kind == "decoy-plate":
-                fh = fw = 3
+    def _footprint(self, hypothesis: int) -> Footprint | None:
+        """The object's rectangle at time 0 (table frame), None when absent or gone."""
+        search = self.search
+        placement = int(search.motion.placement[hypothesis])
+        if placement < 0:
+            return None
+        pl, b = search.placements, search.lattice.block_m
+        top, left = float(pl.top[placement]), float(pl.left[placement])
+        h, w = int(pl.height[placement]), int(pl.width[placement])
+        if self._track.moving:
+            if self.motion_axis == "cols":
+                left = self._track.along0
             else:
-                fh = fw = 1
-            anchors = _free_anchors(free, fh, fw)
-            if anchors.size == 0:
-                raise RobotError(f"place: no free {fh}x{fw}-block area left on the {free.shape[0]}x{free.shape[1]} "
-                                 f"lattice for distractor {kind!r}; lower WorldConfig.n_distractors "
-                                 f"({cfg.n_distractors}) or use decoy='cube'")
-            r0, c0 = divmod(int(anchors[int(rng.integers(anchors.size))]), free.shape[1])
-            free[r0:r0 + fh, c0:c0 + fw] = False
-            rgb = self._jitter_rgb(base_rgb, rng)
-            if kind == "twin-box":
-                half = (fw * b / 2, fh * b / 2, cfg.object_height_m / 2)
-            elif kind == "decoy-plate":
-                half = (1.5 * b, 1.5 * b, _PLATE_HEIGHT_M / 2)
-            elif kind == "decoy-cube":
-                half = (_DECOY_CUBE_M / 2,) * 3
-            elif kind == "box":
-                sx, sy = (float(x) for x in rng.choice(_BOX_SIDES_M, size=2))
-                sz = float(rng.choice(_HEIGHTS_M))
-                half = (sx / 2, sy / 2, sz / 2)
-            elif kind == "cylinder":
-                r, hz = float(rng.choice(_RADII_M)), float(rng.choice(_HEIGHTS_M))
-                half = (r, r, hz / 2)
-            else:
-                r = float(rng.choice(_RADII_M))
-                half = (r, r, r)
-            slack = np.maximum(np.array([fw * b / 2 - half[0], fh * b / 2 - half[1]]) - 0.002, 0.0)
-            offset = rng.uniform(-slack, slack)
-            xy = np.array([(c0 + fw / 2) * b, (r0 + fh / 2) * b]) + offset
-            centre = self.frame.to_world(xy)
-            centre[2] += half[2]
-            shape = "cylinder" if kind == "cylinder" else "sphere" if kind == "sphere" else "box"
-            body = self._acquire(shape, half, rgb, tuple(centre))
-            blocks = tuple(int(r * free.shape[1] + c) for r in range(r0, r0 + fh) for c in range(c0, c0 + fw))
-            self._distractor_bodies[body] = kind
-            self._distractors.append(Distractor(kind, rgb, (float(centre[0]), float(centre[1]), float(centre[2])),
-                                                blocks, (2 * half[0], 2 * half[1], 2 * half[2]), body))
+                top = self._track.along0
+        return Footprint(((left + w / 2) * b, (top + h / 2) * b), (w * b / 2, h * b / 2))
 
-    def _jitter_rgb(self, rgb: tuple[float, ...], rng: np.random.Generator) -> tuple[float, float, float]:
+    # -- the clock ----------------------------------------------------------------------------------------------
+    def advance_to(self, t: float) -> None:
+        """Run the world's clock to ``t`` seconds (never backwards): what rides with the object moves."""
+        if t > self.now_s:
+            self.now_s = float(t)
+            self._move_riders()
+
+    def _move_riders(self, force: bool = False) -> None:
+        if self._speed == 0.0 and not force:
+            return
+        axis = self.frame.axis_world(self.motion_axis)
+        shift = self._speed * self.now_s
+        for body, centre, orientation in self._riders:
+            self.pool.move(body, centre + axis * shift, orientation)
+        for body, centre, along0, (lo, hi) in self._marks:
+            along = lo + (along0 - lo + shift) % (hi - lo)
+            self.pool.move(body, centre + axis * (along - along0), self.frame.quaternion)
+
+    # -- what scenes register ---------------------------------------------------------------------------------
+    def add_rider(self, body: int, centre: np.ndarray, *, kind: str | None = None,
+                  orientation: tuple[float, float, float, float] | None = None) -> None:
+        """``body`` (placed at ``centre`` at time 0) moves with the object; ``kind`` names it for contacts."""
+        self._riders.append((body, np.asarray(centre, dtype=float).copy(),
+                             self.frame.quaternion if orientation is None else orientation))
+        if kind is not None:
+            self._moving_kinds[body] = kind
+
+    def add_fixed(self, body: int, kind: str) -> None:
+        """A fixed body of the scene the arm may touch (a rail, a sleeper), named ``kind``."""
+        self._fixed_kinds[body] = kind
+
+    @property
+    def other_bodies(self) -> dict[int, str]:
+        """The bodies other than the known object the arm may touch: body -> kind."""
+        return self._fixed_kinds | self._moving_kinds
+
+    def add_mark(self, body: int, along_m: float, span: tuple[float, float]) -> None:
+        """A belt marking at ``along_m`` along the axis at time 0, wrapping round within ``span``."""
+        pos, _ = p.getBasePositionAndOrientation(body, physicsClientId=self.client)
+        self._marks.append((body, np.asarray(pos, dtype=float), float(along_m), span))
+
+    def add_distractor(self, distractor: Distractor) -> None:
+        self._distractors.append(distractor)
+
+    def jitter_rgb(self, rgb: tuple[float, ...], rng: np.random.Generator) -> Vec3:
+        """``rgb`` with +-10 % per channel (with ``config.jitter``; else as given)."""
         if not self.config.jitter:
             return (float(rgb[0]), float(rgb[1]), float(rgb[2]))
         out = np.clip(np.asarray(rgb, dtype=float) * rng.uniform(0.9, 1.1, size=3), 0.0, 1.0)
@@ -624,7 +513,7 @@ class PybulletWorld:
 
     def _draw_lighting(self, rng: np.random.Generator) -> None:
         if not self.config.jitter:
-            self._lighting = _Lighting()
+            self.light = Lighting()
             return
         labels = list(LIGHTING)
         label = labels[int(rng.choice(len(labels), p=[LIGHTING[k][0] for k in labels]))]
@@ -632,83 +521,13 @@ class PybulletWorld:
         elevation, azimuth = np.radians(rng.uniform(55.0, 90.0)), rng.uniform(0.0, 2 * np.pi)
         direction = (np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation))
         tint = rng.uniform(0.95, 1.0, size=3)
-        self._lighting = _Lighting(label, tuple(float(x) for x in direction),  # type: ignore[arg-type]
-                                   _AMBIENT * scale * rng.uniform(0.9, 1.1), _DIFFUSE * scale * rng.uniform(0.9, 1.1),
-                                   _SPECULAR, tuple(float(x) for x in tint))  # type: ignore[arg-type]
-
-    def _body(self, shape: str, half: tuple[float, float, float], rgb: tuple[float, float, float],
-              centre: tuple[float, float, float]) -> int:
-        """A static body (mass 0) of a box / cylinder / sphere with half extents ``half``: with a collision
-        shape in the physics client, and its visual twin in the render client. Returns the physics id."""
-        cid = self.client
-        if shape == "box":
-            col = p.createCollisionShape(p.GEOM_BOX, halfExtents=list(half), physicsClientId=cid)
-        elif shape == "cylinder":
-            col = p.createCollisionShape(p.GEOM_CYLINDER, radius=half[0], height=2 * half[2], physicsClientId=cid)
-        else:
-            col = p.createCollisionShape(p.GEOM_SPHERE, radius=half[0], physicsClientId=cid)
-        body = p.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=col, basePosition=list(centre),
-                                 physicsClientId=cid)
-        rid = self.render_client
-        if shape == "box":
-            vis = p.createVisualShape(p.GEOM_BOX, halfExtents=list(half), rgbaColor=[*rgb, 1.0], physicsClientId=rid)
-        elif shape == "cylinder":
-            vis = p.createVisualShape(p.GEOM_CYLINDER, radius=half[0], length=2 * half[2], rgbaColor=[*rgb, 1.0],
-                                      physicsClientId=rid)
-        else:
-            vis = p.createVisualShape(p.GEOM_SPHERE, radius=half[0], rgbaColor=[*rgb, 1.0], physicsClientId=rid)
-        twin = p.createMultiBody(baseMass=0.0, baseVisualShapeIndex=vis, basePosition=list(centre),
-                                 physicsClientId=rid)
-        self._twins[body] = (twin, col)
-        self._physics_id[twin] = body
-        return body
-
-    def _acquire(self, shape: str, half: tuple[float, float, float], rgb: tuple[float, float, float],
-                 centre: tuple[float, float, float]) -> int:
-        """A pooled static body of this geometry (created on first need), moved to ``centre`` and coloured
-        ``rgb``. Pybullet cannot free shapes and ``createMultiBody`` costs ~2 ms, so bodies are reused."""
-        key = (shape, *(round(float(x), 5) for x in half))
-        bodies = self._pool.setdefault(key, [])
-        free = [b for b in bodies if b not in self._in_use]
-        if free:
-            body = free[0]
-        else:
-            body = self._body(shape, half, rgb, centre)
-            bodies.append(body)
-        twin = self._twins[body][0]
-        p.resetBasePositionAndOrientation(body, list(centre), [0.0, 0.0, 0.0, 1.0], physicsClientId=self.client)
-        p.resetBasePositionAndOrientation(twin, list(centre), [0.0, 0.0, 0.0, 1.0], physicsClientId=self.render_client)
-        p.changeVisualShape(twin, -1, rgbaColor=[*rgb, 1.0], physicsClientId=self.render_client)
-        self._in_use.add(body)
-        return body
-
-    def _park_all(self) -> None:
-        """Move every pooled body out of the scene (below the table, beyond the camera's far plane)."""
-        for i, body in enumerate(sorted(self._in_use)):
-            spot = [0.0, 0.2 * i, _PARKING_Z_M]
-            p.resetBasePositionAndOrientation(body, spot, [0.0, 0.0, 0.0, 1.0], physicsClientId=self.client)
-            p.resetBasePositionAndOrientation(self._twins[body][0], spot, [0.0, 0.0, 0.0, 1.0],
-                                              physicsClientId=self.render_client)
-        self._in_use.clear()
+        self.light = Lighting(label, tuple(float(x) for x in direction),  # type: ignore[arg-type]
+                              _AMBIENT * scale * rng.uniform(0.9, 1.1), _DIFFUSE * scale * rng.uniform(0.9, 1.1),
+                              _SPECULAR, tuple(float(x) for x in tint))  # type: ignore[arg-type]
 
     def segmentation_to_bodies(self, seg: np.ndarray) -> np.ndarray:
         """Render-client body ids (a segmentation mask) to physics-client ids (-1 = background)."""
-        seg = np.asarray(seg)
-        body = np.where(seg >= 0, seg & ((1 << 24) - 1), -1)
-        lut = np.full(max(self._physics_id, default=0) + 2, -1, dtype=np.int64)
-        for twin, phys in self._physics_id.items():
-            lut[twin] = phys
-        return np.where(body >= 0, lut[np.clip(body, 0, lut.size - 1)], -1)
-
-
-def _free_anchors(free: np.ndarray, h: int, w: int) -> np.ndarray:
-    """Flat (row * cols + col) top-left anchors where an ``h`` x ``w`` block rectangle is entirely free."""
-    rows, cols = free.shape
-    if h > rows or w > cols:
-        return np.empty(0, dtype=np.int64)
-    window = np.lib.stride_tricks.sliding_window_view(free, (h, w)).all(axis=(2, 3))
-    r, c = np.nonzero(window)
-    return r * cols + c
+        return self.pool.segmentation_to_bodies(seg)
 
 
 def _disconnect(*clients: int) -> None:
@@ -716,6 +535,3 @@ def _disconnect(*clients: int) -> None:
         with contextlib.suppress(p.error):  # already gone (interpreter shutdown)
             p.disconnect(physicsClientId=client)
 
-
-def _fmt(xyz: tuple[float, ...] | np.ndarray) -> str:
-    return "(" + ", ".join(f"{float(v):.3f}" for v in xyz) + ") m"

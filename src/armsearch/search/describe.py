@@ -71,5 +71,16 @@ def describe(search: SearchModel) -> dict[str, Any]:
         },
         "false_alarm": search.detection.false_alarm,
         "detection": by_level,
+        "motion": search.motion.describe(),
+        "timing": timing_summary(search),
         "notes": list(search.notes),
     }
+
+
+def timing_summary(search: SearchModel) -> dict[str, Any]:
+    """The seconds of a snapshot, and the shortest and longest interval between two pictures."""
+    t = search.timing
+    intervals = search.interval_s(np.arange(search.n_viewpoints))
+    return {"camera_speed_m_s": t.camera_speed_m_s, "settle_s": t.settle_s, "capture_s": t.capture_s,
+            "detect_s": t.detect_s, "decision_s": "measured" if t.decision_s is None else t.decision_s,
+            "given": t.given, "interval_s_min": float(intervals.min()), "interval_s_max": float(intervals.max())}

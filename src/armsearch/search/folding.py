@@ -37,7 +37,8 @@ def shared(search: SearchModel, name: str, table: Callable[[], sp.sparray | np.n
 
 
 class FoldedTable:
-    """A table X[v, h] (sparse or dense, rows = ``viewpoints``, default all) folded over each pose's drift.
+    """A table X[v, h] (sparse or dense, rows = ``viewpoints``, default all, or several such tables stacked)
+    folded over each pose's drift.
 
     ``at(pose)`` gives X_p of the module docstring as a dense (rows, H) array (for a static object the
     table itself, unchanged); ``dot(beliefs, poses)`` the scores sum_h b[h] X_p[v, h] of rows of
@@ -61,6 +62,8 @@ class FoldedTable:
         if self._dense is None:
             self._dense = self.table.toarray() if sp.issparse(self.table) else np.asarray(self.table, dtype=float)
         seconds = self.search.interval_s(pose, self.viewpoints)
+        if seconds.size != self._dense.shape[0]:  # stacked tables: rows repeat the viewpoints
+            seconds = np.tile(seconds, self._dense.shape[0] // seconds.size)
         folded = self.search.motion.pull_back(self._dense, seconds)
         self._cache[pose] = folded
         return folded

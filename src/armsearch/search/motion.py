@@ -154,6 +154,17 @@ class Motion:
         return out
 
     @cached_property
+    def _runs(self) -> tuple[tuple[slice, tuple[int, int]], ...]:
+        """Per footprint shape: its slice of a speed's hypotheses and the (lines, positions) it holds."""
+        runs, start = [], 0
+        for h, w, _, _ in self.placements.shapes:
+            length = int(self._layout["length"][start])
+            size = int(np.count_nonzero((self.placements.height == h) & (self.placements.width == w))) * self.resolution
+            runs.append((slice(start, start + size), (size // length, length)))
+            start += size
+        return tuple(runs)
+
+    @cached_property
     def placement(self) -> np.ndarray:
         """Placement index of every hypothesis, -1 for absent (and gone), shape (H,)."""
         if self.is_static:
@@ -270,16 +281,10 @@ class Motion:
         live = rows[:, : self.n_live].reshape(n, self.n_speeds, -1)
         moved = np.zeros_like(live)
         gone = np.zeros(n)
-        start = 0
-        for h, w, _, _ in self.placements.shapes:
-            length = int(self._layout["length"][start])
-            count = int(np.count_nonzero((self.placements.height == h) & (self.placements.width == w)))
-            size = count * self.resolution
-            lines = live[:, :, start: start + size].reshape(n, self.n_speeds, size // length, length)
-            shifted, lost = _shift_lines(lines, offsets, weights)
-            moved[:, :, start: start + size] = shifted.reshape(n, self.n_speeds, size)
+        for part, lines_shape in self._runs:
+            shifted, lost = _shift_lines(live[:, :, part].reshape(n, self.n_speeds, *lines_shape), offsets, weights)
+            moved[:, :, part] = shifted.reshape(n, self.n_speeds, -1)
             gone += lost
-            start += size
         out = np.concatenate([moved.reshape(n, -1), rows[:, self.n_live:]], axis=1)
         out[:, self.n_live + 1] += gone
         return out if b.ndim == 2 else out[0]
@@ -293,16 +298,13 @@ class Motion:
             return t
         n = t.shape[0]
         offsets, weights = self.moves(np.broadcast_to(np.asarray(seconds, dtype=float), (n,)))
-        live = np.arange(self.n_live)
-        k = self.speed[live]
-        out = np.empty_like(t)
-        out[:, self.n_live:] = t[:, self.n_live:]
-        acc = np.zeros((n, self.n_live))
-        for off, w in zip(offsets, weights, strict=True):
-            targets = self._targets(live[None, :], off[:, k])
-            acc += w[:, k] * np.take_along_axis(t, targets, axis=1)
-        out[:, : self.n_live] = acc
-        return out
+        live = t[:, : self.n_live].reshape(n, self.n_speeds, -1)
+        pulled = np.empty_like(live)
+        gone = t[:, self.n_live + 1]
+        for part, lines_shape in self._runs:
+            lines = live[:, :, part].reshape(n, self.n_speeds, *lines_shape)
+            pulled[:, :, part] = _pull_lines(lines, gone, offsets, weights).reshape(n, self.n_speeds, -1)
+        return np.concatenate([pulled.reshape(n, -1), t[:, self.n_live:]], axis=1)
 
     def transition_entries(self, seconds: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The nonzeros of the transition matrices of several drifts at once: ``(matrix, row, col, value)``
@@ -361,25 +363,56 @@ class Motion:
                 f"{self.resolution} positions per block")
 
 
+def _pull_lines(lines: np.ndarray, gone: np.ndarray, offsets: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """The adjoint of :func:`_shift_lines`: ``out[..., u] = sum_m weights[m] lines[..., u + offsets[m]]``
+    with positions below 0 read at 0 and positions past U - 1 read as ``gone`` (n,)."""
+    u_count = lines.shape[-1]
+    base = offsets.min(axis=0)  # (n, K)
+    extra = offsets - base[None]
+    steps = [int(v) for v in np.unique(extra)]
+    width = u_count + max(steps)
+    position = np.arange(width)[None, None, :] + base[:, :, None]  # (n, K, width): buffer j reads u = j + base
+    buffer = np.take_along_axis(lines, np.clip(position, 0, u_count - 1)[:, :, None, :], axis=-1)
+    buffer = np.where((position >= u_count)[:, :, None, :], gone[:, None, None, None], buffer)
+    out = np.zeros_like(lines)
+    for step in steps:
+        w = np.where(extra == step, weights, 0.0).sum(axis=0)  # (n, K)
+        if np.any(w > 0):
+            out += w[:, :, None, None] * buffer[..., step: step + u_count]
+    return out
+
+
 def _shift_lines(lines: np.ndarray, offsets: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Move the mass of ``lines`` (n, K, C, U) along its last axis: ``offsets[m]`` (n, K) steps with
-    ``weights[m]``; mass before 0 stays at 0, mass past U - 1 is returned as lost, per row (n,)."""
+    ``weights[m]``; mass before 0 stays at 0, mass past U - 1 is returned as lost, per row (n,).
+
+    The offsets of one (row, speed) differ from their smallest by a few fixed steps (a fractional split
+    and the slips), so the lines are gathered once, shifted by that smallest offset into a buffer with
+    room on both sides, and each fixed extra step is a slice of the buffer."""
     n, _, _, u_count = lines.shape
+    base = offsets.min(axis=0)  # (n, K)
+    extra = offsets - base[None]  # (M, n, K) >= 0: a few values shared by every row
+    steps = [int(v) for v in np.unique(extra)]
+    left = max(0, -int(base.min()))  # buffer index 0 is position -left
+    width = left + u_count + max(steps)
+    source = np.arange(width)[None, None, :] - left - base[:, :, None]  # (n, K, width)
+    valid = (source >= 0) & (source < u_count)
+    buffer = np.take_along_axis(lines, np.clip(source, 0, u_count - 1)[:, :, None, :], axis=-1)
+    buffer *= valid[:, :, None, :]
+    # sources beyond the buffer's end are gone whatever the extra step
+    lost_whole = np.maximum(lines.sum(axis=-1) - buffer.sum(axis=-1), 0.0)  # (n, K, C)
     out = np.zeros_like(lines)
     lost = np.zeros(n)
-    prefix = np.concatenate([np.zeros((*lines.shape[:3], 1)), np.cumsum(lines, axis=-1)], axis=-1)
-    suffix = np.concatenate([np.cumsum(lines[..., ::-1], axis=-1)[..., ::-1], np.zeros((*lines.shape[:3], 1))],
-                            axis=-1)
-    positions = np.arange(u_count)
-    for off, w in zip(offsets, weights, strict=True):
+    for step in steps:
+        w = np.where(extra == step, weights, 0.0).sum(axis=0)  # (n, K)
         if not np.any(w > 0):
             continue
-        source = positions[None, None, :] - off[:, :, None]  # (n, K, U)
-        valid = (source >= 0) & (source < u_count)
-        taken = np.take_along_axis(lines, np.clip(source, 0, u_count - 1)[:, :, None, :], axis=-1)
-        out += w[:, :, None, None] * np.where(valid[:, :, None, :], taken, 0.0)
-        past = np.clip(u_count - off, 0, u_count)  # sources at or beyond this leave the line
-        lost += np.einsum("nk,nkc->n", w, np.take_along_axis(suffix, past[:, :, None, None], axis=-1)[..., 0])
-        before = np.clip(-off, 0, u_count)  # sources below this land before 0: kept at 0
-        out[..., 0] += w[:, :, None] * np.take_along_axis(prefix, before[:, :, None, None], axis=-1)[..., 0]
+        first = left - step  # the buffer index that lands on position 0
+        lo, hi = max(first, 0), min(first + u_count, width)
+        if hi > lo:
+            out[..., lo - first: hi - first] += w[:, :, None, None] * buffer[..., lo:hi]
+        if first > 0:  # before 0: stays at 0
+            out[..., 0] += w[:, :, None] * buffer[..., :first].sum(axis=-1)
+        gone = buffer[..., max(first + u_count, 0):].sum(axis=-1) + lost_whole
+        lost += np.einsum("nk,nkc->n", w, gone)
     return out, lost

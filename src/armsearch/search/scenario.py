@@ -235,8 +235,11 @@ def scenario_by_name_or_path(value: str | Path | None) -> Scenario:
     None gives the default scenario."""
     if value is None:
         return default_scenario()
-    if str(value) in BUILTIN_SCENARIOS and not Path(value).exists():
-        return builtin_scenario(str(value))
+    if not Path(value).exists():
+        if str(value) in BUILTIN_SCENARIOS:
+            return builtin_scenario(str(value))
+        raise ScenarioError(f"no such scenario file, and no built-in scenario of that name (built-in: "
+                            f"{', '.join(BUILTIN_SCENARIOS)})", str(value))
     return load_scenario(value)
 
 

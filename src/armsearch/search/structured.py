@@ -226,26 +226,32 @@ class SearchModel:
         return -self.action_costs(np.arange(-1, self.n_viewpoints))
 
     # ------------------------------------------------------------------ time and drift
+    @cached_property
+    def _interval_table(self) -> np.ndarray:
+        """:meth:`interval_s` from every pose (row 0: home) to every viewpoint, (V + 1, V)."""
+        d = self.viewpoints.positions_m[None, :, :] - self.pose_positions_m[:, None, :]
+        travel = np.sqrt(np.einsum("nvk,nvk->nv", d, d))
+        t = self.timing
+        lag = np.where(np.arange(-1, self.n_viewpoints) == HOME, 0.0, t.lag_s)[:, None]
+        return lag + t.model_decision_s + travel / t.camera_speed_m_s + t.settle_s
+
+    @cached_property
+    def _cost_table(self) -> np.ndarray:
+        """:meth:`action_costs` from every pose (row 0: home) to every viewpoint, (V + 1, V)."""
+        d = self.viewpoints.positions_m[None, :, :] - self.pose_positions_m[:, None, :]
+        costs = self.snapshot_cost + self.motion_cost_per_m * np.sqrt(np.einsum("nvk,nvk->nv", d, d))
+        return costs + self.time_cost_per_s * self._interval_table if self.time_cost_per_s else costs
+
     def interval_s(self, poses: int | np.ndarray, viewpoints: np.ndarray | None = None) -> np.ndarray:
         """Seconds from the last picture (or the start, at home) to the picture at each viewpoint, as the
         planning model sees it (:mod:`armsearch.search.timing`): shape (V,) for one pose, (n, V) for an
         array of poses; ``viewpoints`` picks the columns."""
-        poses = np.asarray(poses)
-        positions = self.viewpoints.positions_m if viewpoints is None else self.viewpoints.positions_m[viewpoints]
-        d = positions[None, :, :] - self.pose_positions_m[np.atleast_1d(poses) + 1][:, None, :]
-        travel = np.sqrt(np.einsum("nvk,nvk->nv", d, d))
-        t = self.timing
-        lag = np.where(np.atleast_1d(poses) == HOME, 0.0, t.lag_s)[:, None]
-        seconds = lag + t.model_decision_s + travel / t.camera_speed_m_s + t.settle_s
-        return seconds[0] if poses.ndim == 0 else seconds
+        rows = self._interval_table[np.asarray(poses) + 1]
+        return rows if viewpoints is None else rows[..., np.asarray(viewpoints)]
 
     def pair_interval_s(self, poses: np.ndarray, viewpoints: np.ndarray) -> np.ndarray:
         """:meth:`interval_s` of each (pose, viewpoint) pair, shape (n,)."""
-        poses, viewpoints = np.asarray(poses), np.asarray(viewpoints)
-        d = self.viewpoints.positions_m[viewpoints] - self.pose_positions_m[poses + 1]
-        t = self.timing
-        lag = np.where(poses == HOME, 0.0, t.lag_s)
-        return lag + t.model_decision_s + np.sqrt(np.einsum("nk,nk->n", d, d)) / t.camera_speed_m_s + t.settle_s
+        return self._interval_table[np.asarray(poses) + 1, np.asarray(viewpoints)]
 
     def action_costs(self, poses: int | np.ndarray, viewpoints: np.ndarray | None = None) -> np.ndarray:
         """snapshot + motion_per_m * travel + time_per_s * interval from each pose, shape as :meth:`interval_s`."""
@@ -254,12 +260,8 @@ class SearchModel:
         if self.motion_cost_per_m == 0 and self.time_cost_per_s == 0:
             shape = (n_v,) if poses.ndim == 0 else (poses.size, n_v)
             return np.full(shape, self.snapshot_cost)
-        positions = self.viewpoints.positions_m if viewpoints is None else self.viewpoints.positions_m[viewpoints]
-        d = positions[None, :, :] - self.pose_positions_m[np.atleast_1d(poses) + 1][:, None, :]
-        costs = self.snapshot_cost + self.motion_cost_per_m * np.sqrt(np.einsum("nvk,nvk->nv", d, d))
-        if self.time_cost_per_s:
-            costs = costs + self.time_cost_per_s * np.atleast_2d(self.interval_s(np.atleast_1d(poses), viewpoints))
-        return costs[0] if poses.ndim == 0 else costs
+        rows = self._cost_table[poses + 1]
+        return rows if viewpoints is None else rows[..., np.asarray(viewpoints)]
 
     def predict(self, beliefs: np.ndarray, seconds: float | np.ndarray) -> np.ndarray:
         """Beliefs (H,) or rows (n, H) after the object drifts ``seconds`` (one per row, or one for all);

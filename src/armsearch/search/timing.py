@@ -12,8 +12,9 @@ between two consecutive pictures (the *interval* the object drifts over) is ther
     lag(p) = capture + detect after a snapshot at p, 0 at the home pose (the start of the search).
 
 ``decision_s`` is either a fixed number of seconds charged per decision (reproducible runs) or
-``"measured"``: the search charges the wall-clock time of each ``plan`` call, and the planners' own
-model of the future assumes none.
+``"measured"``: the search charges the processor time of each ``plan`` call (what it would take on
+a computer of its own; a busy machine does not inflate it), and the planners' own model of the
+future assumes none.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ class Timing:
     settle_s: float = 0.2
     capture_s: float = 0.1
     detect_s: float = 0.05
-    #: Seconds charged per decision; None: the measured wall-clock time (the model assumes 0).
+    #: Seconds charged per decision; None: the measured processor time (the model assumes 0).
     decision_s: float | None = None
     given: bool = False
 
@@ -65,5 +66,5 @@ class Timing:
             float(distance_m) / self.camera_speed_m_s
 
     def decision_charge(self, measured_s: float) -> float:
-        """Seconds a decision that took ``measured_s`` of wall-clock time costs the robot."""
+        """Seconds a decision that took ``measured_s`` of processor time costs the robot."""
         return float(measured_s) if self.decision_s is None else self.decision_s
