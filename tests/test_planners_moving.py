@@ -8,6 +8,7 @@ import pytest
 from armsearch.evaluation.episode import ModelSensor, run_episode, sample_truth
 from armsearch.planners import PLANNER_NAMES, make_planner
 from armsearch.planners.heuristics import FlowSweepPlanner, GreedyPlanner, binary_entropy, sweep_order
+from armsearch.pomdp.model import TabularPOMDP
 from armsearch.search import SearchModel
 from armsearch.search.detection import SEEN
 from armsearch.search.scenario import builtin_scenario
@@ -59,3 +60,35 @@ def test_every_online_planner_searches_a_moving_object(name: str) -> None:
         assert episode.robot_seconds >= episode.localize_seconds > 0
         outcomes.append(episode.success)
     assert any(outcomes)
+
+
+def _moves_the_object(pomdp: TabularPOMDP) -> bool:
+    """Whether some action's transition matrix is not the identity (the drift is in the model)."""
+    identity = np.eye(pomdp.n_states)
+    return any(not np.allclose(matrix.toarray(), identity) for matrix in pomdp.transitions)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["policy", "pomcp", "lookahead"])
+def test_the_pomdp_planners_plan_with_the_drift_and_the_clock(name: str) -> None:
+    """The offline policy (camera in the state) and POMCP plan on the tabular form whose transitions are
+    the drift; the lookahead predicts with it. Each searches a moving object on the robot clock, and an
+    object that left is never declared on a block."""
+    search = moving(motion={"speeds_m_s": [0.01, 0.03]})
+    policy = None
+    if name == "policy":
+        from armsearch.search.planning import solve_scenario
+        from armsearch.solvers.base import Budget
+
+        policy, _ = solve_scenario(search, "sarsop", Budget(time_s=2.0))
+        assert _moves_the_object(policy.tabular.pomdp)
+    planner = make_planner(name, search, policy)
+    if name == "pomcp":
+        assert _moves_the_object(planner.tabular.pomdp)
+    for seed in range(6):
+        rng = np.random.default_rng(seed)
+        truth = sample_truth(search, rng)
+        episode = run_episode(search, planner, ModelSensor(search, truth, rng), truth)
+        assert episode.robot_seconds >= episode.localize_seconds > 0
+        if episode.gone:
+            assert not episode.success and not (episode.localized and episode.intercepted)
