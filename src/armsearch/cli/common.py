@@ -9,7 +9,8 @@ import sys
 import time
 import warnings
 from collections.abc import Callable
-from typing import Annotated, Any, TypeVar
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any, TypeVar
 
 import typer
 from rich.console import Console
@@ -19,6 +20,11 @@ from rich.table import Table
 
 from armsearch.pomdp.errors import ArmsearchError
 from armsearch.solvers.base import Budget, Progress, SolverResult
+
+if TYPE_CHECKING:
+    from armsearch.planners.base import Planner
+    from armsearch.search.planning import ScenarioPolicy
+    from armsearch.search.structured import SearchModel
 
 app = typer.Typer(
     name="armsearch",
@@ -33,6 +39,14 @@ err = Console(stderr=True, highlight=False)
 F = TypeVar("F", bound=Callable[..., Any])
 
 JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON object as the last stdout line.")]
+ScenarioArgument = Annotated[str | None, typer.Argument(
+    help="A scenario TOML file or a built-in scenario name (`armsearch scenarios` lists them); omitted: the "
+         "built-in seed-box scenario.", show_default=False)]
+FormulationOption = Annotated[str, typer.Option(
+    help="auto (camera in the action when motion is free, else in the state), camera-in-action or "
+         "camera-in-state.")]
+#: The camera image side of the pybullet backend, in pixels.
+DEFAULT_PIXELS = 96
 
 
 def user_errors(command: F) -> F:
@@ -122,3 +136,65 @@ def run_solver(model: Any, solver_name: str, budget: Budget, *, horizon: int | N
     with BoundsDisplay(solver_name, enabled=show_progress) as display:
         result = solver.solve(model, budget, progress=display)
     return result
+
+
+# ---------------------------------------------------------------------------- options shared by the commands
+
+
+def check_formulation(value: str) -> str:
+    from armsearch.api import FORMULATIONS
+
+    if value not in FORMULATIONS:
+        raise ArmsearchError(f"--formulation {value!r} is not one of: {', '.join(FORMULATIONS)}")
+    return value
+
+
+def check_planner_name(planner_name: str) -> None:
+    from armsearch.planners import PLANNER_NAMES
+
+    if planner_name not in PLANNER_NAMES:
+        raise ArmsearchError(f"--planner {planner_name!r} is not one of: {', '.join(PLANNER_NAMES)}")
+
+
+def check_pixels(pixels: int) -> int:
+    if pixels < 16 or pixels > 1024:
+        raise ArmsearchError(f"--pixels {pixels}: the camera image side must be 16..1024 pixels (e.g. 96)")
+    return pixels
+
+
+def solve_policy(search: SearchModel, solver: str, time_s: float, precision: float, formulation: str,
+                 show_progress: bool = True) -> ScenarioPolicy:
+    """:func:`armsearch.api.solve` with the ``--time`` budget, showing the moving bounds."""
+    from armsearch import api
+
+    if time_s <= 0:
+        raise ArmsearchError("--time must be positive")
+    with BoundsDisplay(solver, enabled=show_progress) as display:
+        return api.solve(search, solver, Budget(time_s=time_s, precision=precision),
+                         formulation=check_formulation(formulation), progress=display)
+
+
+def build_planner(search: SearchModel, planner_name: str, policy_file: Path | None, time_s: float,
+                  formulation: str) -> Planner:
+    """The ``--planner`` for ``search`` (:func:`armsearch.api.planner`): its offline policy from ``--policy``, or
+    solved first (saying so, showing the bounds) when it needs one."""
+    from armsearch import api
+
+    check_planner_name(planner_name)
+    policy = None
+    if policy_file is None and api.needs_policy(planner_name):
+        err.print(f"[dim]no --policy given: solving the scenario first ({time_s:g} s budget)[/]")
+        policy = solve_policy(search, "sarsop", time_s, 1e-3, formulation)
+    return api.planner(planner_name, search, policy_file if policy is None else policy)
+
+
+def planner_factory(planner_name: str, policy_file: Path | None, time_s: float, formulation: str
+                    ) -> Callable[[SearchModel], Planner]:
+    """A factory SearchModel -> Planner of :func:`build_planner` (the robot backend builds the planner on the
+    model restricted to the reachable viewpoints)."""
+    check_planner_name(planner_name)
+
+    def build(search: SearchModel) -> Planner:
+        return build_planner(search, planner_name, policy_file, time_s, formulation)
+
+    return build

@@ -17,20 +17,29 @@ from rich.measure import Measurement
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-from armsearch.cli.common import JsonOption, app, err, fmt_value, out, print_json, user_errors
-from armsearch.cli.search_commands import FormulationOption, ScenarioArgument, load_search, solve_policy
+from armsearch import api
+from armsearch.api import bound_ratio
+from armsearch.cli.common import (
+    FormulationOption,
+    JsonOption,
+    ScenarioArgument,
+    app,
+    err,
+    fmt_value,
+    out,
+    print_json,
+    solve_policy,
+    user_errors,
+)
 from armsearch.evaluation.store import ResultStore, StoreError
 from armsearch.pomdp.errors import ArmsearchError
 
 if TYPE_CHECKING:
     from armsearch.evaluation.metrics import EpisodeRecord, Interval, PlannerMetrics
-    from armsearch.evaluation.montecarlo import PlannerSpecLike
     from armsearch.search.planning import ScenarioPolicy
     from armsearch.search.structured import SearchModel
 
 DEFAULT_PLANNERS = "policy,lookahead,greedy,raster"
-#: The default reference of the paired differences, when listed: a baseline that needs no solver.
-DEFAULT_REFERENCE = "greedy"
 #: Seconds to wait for a Dask scheduler to answer, and then for its first worker.
 DASK_CONNECT_TIMEOUT_S = 5.0
 DASK_WORKER_TIMEOUT_S = 10.0
@@ -84,24 +93,22 @@ def parse_planner_names(text: str) -> list[str]:
 
 
 def choose_reference(names: Sequence[str], requested: str | None) -> str:
-    """``requested`` if it is one of ``names``; by default "greedy" when listed, else the first name."""
+    """``requested`` if it is one of ``names``; by default "greedy" when listed, else the first name
+    (:func:`armsearch.api.default_reference`)."""
     if requested is not None:
         if requested not in names:
             raise ArmsearchError(f"--reference {requested!r} is not among the evaluated planners: "
                                  f"{', '.join(names)}")
         return requested
-    return DEFAULT_REFERENCE if DEFAULT_REFERENCE in names else names[0]
+    return api.default_reference(names)
 
 
 def _offline_policy(search: SearchModel, names: Sequence[str], policy_file: Path | None, time_s: float,
                     formulation: str, show_progress: bool) -> ScenarioPolicy | None:
     """The policy from ``--policy``; else, if a listed planner needs one, solved first (as ``run`` does)."""
-    from armsearch.planners import needs_offline_policy
-    from armsearch.search.planning import ScenarioPolicy
-
     if policy_file is not None:
-        return ScenarioPolicy.load(policy_file, search)
-    needing = [n for n in names if needs_offline_policy(n)]
+        return api.load_policy(policy_file, search)
+    needing = [n for n in names if api.needs_policy(n)]
     if not needing:
         return None
     err.print(f"[dim]no --policy given: solving the scenario first for {', '.join(needing)} "
@@ -163,14 +170,6 @@ def stdout() -> Console:
     return out if out.is_terminal else Console(highlight=False, width=TABLE_WIDTH)
 
 
-def _finite(value: float | None) -> float | None:
-    return None if value is None or not math.isfinite(value) else float(value)
-
-
-def _ci(interval: Interval) -> list[float | None]:
-    return [_finite(interval.low), _finite(interval.high)]
-
-
 def _fmt_interval(interval: Interval, digits: int = 2, compact: bool = False, signed: bool = False) -> str:
     """``mean [low, high]``, or ``mean ± half-width`` when ``compact`` (the t interval is symmetric)."""
     mean = f"{interval.mean:+.{digits}f}" if signed and interval.mean != 0 else f"{interval.mean:.{digits}f}"
@@ -179,12 +178,6 @@ def _fmt_interval(interval: Interval, digits: int = 2, compact: bool = False, si
     if compact:
         return f"{mean} ± {interval.half_width:.{digits}f}"
     return f"{mean} [{interval.low:.{digits}f}, {interval.high:.{digits}f}]"
-
-
-def _ratio(mean: float, bound: float | None) -> float | None:
-    if bound is None or not math.isfinite(bound) or bound <= 0:
-        return None
-    return mean / bound
 
 
 def _luck_removed(metrics: Sequence[PlannerMetrics]) -> bool:
@@ -285,59 +278,26 @@ def print_report(metrics: Sequence[PlannerMetrics], reference: str, lower_bound:
         stdout().print("lower bound on expected snapshots: not recorded")
         return
     stdout().print(f"information-theoretic lower bound on expected snapshots{at}: {fmt_value(lower_bound)}")
-    ratios = [(m.planner, _ratio(m.snapshots.mean, lower_bound)) for m in metrics]
+    ratios = [(m.planner, bound_ratio(m.snapshots.mean, lower_bound)) for m in metrics]
     if all(r is not None for _, r in ratios):
         stdout().print("mean snapshots / bound: " + ", ".join(f"{escape(n)} {r:.2f}x" for n, r in ratios))
 
 
 def summary_payload(metrics: Sequence[PlannerMetrics], reference: str, lower_bound: float | None,
                     run_id: int | None, seed: int, episodes: int, **extra: Any) -> dict[str, Any]:
-    """The ``--json`` object of ``evaluate`` and ``report`` (NaN and infinities as null)."""
-    planners: dict[str, Any] = {}
-    for m in metrics:
-        versus = m.versus.get("snapshots")
-        planners[m.planner] = {
-            "episodes": m.episodes,
-            "snapshots_mean": _finite(m.snapshots.mean), "snapshots_ci": _ci(m.snapshots),
-            "success_rate": _finite(m.success.mean), "success_ci": _ci(m.success),
-            "wrong_rate": _finite(m.wrong.mean), "wrong_declarations": m.wrong_declarations,
-            "budget_hits": m.budget_hits,
-            "travel_m_mean": _finite(m.travel_m.mean), "travel_m_ci": _ci(m.travel_m),
-            "decision_ms_median": _finite(m.decision_ms_median), "decision_ms_p95": _finite(m.decision_ms_p95),
-            "decisions": m.decisions,
-            "lower_bound_ratio": _finite(_ratio(m.snapshots.mean, lower_bound)),
-            "snapshots_vs_reference": None if versus is None else
-            {"mean": _finite(versus.mean), "ci": _ci(versus), "controlled": _controlled(m.versus_controlled)},
-            "snapshots_controlled": _controlled(m.controlled),
-            "success_controlled": _controlled(m.controlled, "success"),
-            "robot_seconds_mean": _finite(m.robot_seconds.mean), "robot_seconds_ci": _ci(m.robot_seconds),
-            "robot_seconds_controlled": _controlled(m.controlled, "robot_seconds"),
-            "robot_seconds_vs_reference": _versus(m, "robot_seconds"),
-            "gone_rate": _finite(m.gone.mean),
-        }
-    return {"planners": planners, "lower_bound_snapshots": _finite(lower_bound), "reference": reference,
-            "run_id": run_id, "seed": seed, "episodes": episodes, **extra}
+    """The ``--json`` object of ``evaluate`` and ``report``: :func:`armsearch.api.evaluation_summary`."""
+    return api.evaluation_summary(metrics, reference, lower_bound, run_id, seed, episodes, **extra)
 
 
-def _versus(m: PlannerMetrics, metric: str) -> dict[str, Any] | None:
-    """A paired difference against the reference as ``{"mean", "ci", "controlled"}``, None for the reference."""
-    versus = m.versus.get(metric)
-    if versus is None or not math.isfinite(versus.mean):
-        return None
-    return {"mean": _finite(versus.mean), "ci": _ci(versus), "controlled": _controlled(m.versus_controlled, metric)}
-
-
-def _controlled(intervals: dict[str, Interval], metric: str = "snapshots") -> dict[str, Any] | None:
-    """A controlled (luck-removed) estimate as ``{"mean", "ci"}``, or None when none was made."""
-    interval = intervals.get(metric)
-    return None if interval is None else {"mean": _finite(interval.mean), "ci": _ci(interval)}
+def _print_plots(paths: Sequence[Path]) -> None:
+    stdout().print(escape(f"plots: {', '.join(str(p) for p in paths)}"))
 
 
 def _write_plots(records: Sequence[EpisodeRecord], directory: Path) -> list[Path]:
     from armsearch.evaluation.plots import save_evaluation_plots
 
     paths = save_evaluation_plots(records, directory)
-    stdout().print(escape(f"plots: {', '.join(str(p) for p in paths)}"))
+    _print_plots(paths)
     return paths
 
 
@@ -381,9 +341,6 @@ def evaluate(
     as_json: JsonOption = False,
 ) -> None:
     """Compare planners on the same simulated searches: table, lower bound, optional SQLite and plots."""
-    from armsearch.evaluation.montecarlo import evaluate_planners
-    from armsearch.evaluation.specs import planner_spec
-
     names = parse_planner_names(planners)
     reference_name = choose_reference(names, reference)
     if episodes < 1:
@@ -396,21 +353,20 @@ def evaluate(
         raise ArmsearchError(f"--max-snapshots must be >= 1, got {max_snapshots}")
     if out_db is not None and out_db.is_dir():
         raise ArmsearchError(f"--out {out_db} is a folder; give a file path such as {out_db / 'results.db'}")
-    search = load_search(scenario)
+    search = api.load(scenario)
     client = _dask_client(scheduler) if scheduler is not None else None
     store = None
     try:
         offline = _offline_policy(search, names, policy, time_s, formulation, show_progress=err.is_terminal)
-        specs: list[PlannerSpecLike] = [planner_spec(name, offline) for name in names]
         store = _open_store(out_db) if out_db is not None else None
         where = f"Dask scheduler {scheduler}" if scheduler else (
             f"{workers} worker processes" if workers > 1 else "this process")
         err.print(f"[dim]{episodes} episodes x {len(names)} planners on {escape(where)}, seed {seed}[/]")
         try:
             with EvaluationProgress(err) as bar:
-                result = evaluate_planners(search, specs, episodes, seed, workers=workers,
-                                           scheduler=client, progress=bar, max_snapshots=max_snapshots,
-                                           store=store)
+                evaluation = api.evaluate(search, names, episodes, seed, policy=offline, reference=reference_name,
+                                          workers=workers, scheduler=client, progress=bar,
+                                          max_snapshots=max_snapshots, store=store)
         except KeyboardInterrupt:
             _interrupted(store, out_db)
     finally:
@@ -418,20 +374,16 @@ def evaluate(
             client.close()
         if store is not None:
             store.close()
-    metrics = result.metrics(reference_name)
     title = (f"{search.name}: {episodes} episodes per planner, seed {seed}, common random numbers "
-             f"({result.seconds:.1f} s)")
-    print_report(metrics, reference_name, result.lower_bound, result.bound_confidence, title)
-    if result.run_id is not None:
-        stdout().print(escape(f"stored in {out_db} as run {result.run_id}"))
+             f"({evaluation.seconds:.1f} s)")
+    print_report(evaluation.metrics, reference_name, evaluation.lower_bound, evaluation.result.bound_confidence,
+                 title)
+    if evaluation.run_id is not None:
+        stdout().print(escape(f"stored in {out_db} as run {evaluation.run_id}"))
     if plots is not None:
-        _write_plots(result.records, plots)
+        _print_plots(evaluation.plot(plots))
     if as_json:
-        print_json(summary_payload(metrics, reference_name, result.lower_bound, result.run_id, seed, episodes,
-                                   scenario=search.name, seconds=result.seconds,
-                                   bound_confidence=result.bound_confidence, max_snapshots=max_snapshots,
-                                   database=None if out_db is None else str(out_db),
-                                   plots=None if plots is None else str(plots)))
+        print_json(evaluation.to_json())
 
 
 def _interrupted(store: RecordingStore | None, path: Path | None) -> NoReturn:

@@ -1,34 +1,35 @@
-"""Robot commands: ``calibrate collect``, ``calibrate fit``, ``calibrate timing`` and the pybullet backend of
-``run``.
+"""Robot commands: ``calibrate collect``, ``calibrate fit`` and ``calibrate timing`` (the pybullet backend
+of ``run`` is in :mod:`armsearch.cli.search_commands`).
 
 The calibration of Silaghi and Zheng, "POMDPs for Robotic Arm Search and Reach to Known Objects"
 (section "Observations": f(O, d, k) "trained from measurements as a function of zoom and distance"):
 ``collect`` takes snapshots of known placements in the simulated world and stores the detector's
 output (resumable, every row committed); ``fit`` turns them into a ``detection.model`` file with 95 %
 intervals; ``timing`` fits the scenario's ``[timing]`` to the simulated arm's joint-space moves.
-``run --backend pybullet`` is the executive: move, capture, detect, update, log, reach; its ``--json``
-summary has ``robot_seconds`` (the arm's clock at the end of the run), ``gone``, ``success`` and
-``contact_s``.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import Annotated, Any
 
 import typer
 from rich.markup import escape
 from rich.table import Table
 
-from armsearch.cli.common import JsonOption, err, out, print_json, user_errors
-from armsearch.cli.search_commands import ScenarioArgument, load_search
+from armsearch import api
+from armsearch.cli.common import (
+    DEFAULT_PIXELS,
+    JsonOption,
+    ScenarioArgument,
+    check_pixels,
+    err,
+    out,
+    planner_factory,
+    print_json,
+    user_errors,
+)
 from armsearch.pomdp.errors import ArmsearchError
-
-if TYPE_CHECKING:
-    from armsearch.evaluation.episode import Step
-    from armsearch.planners.base import Planner
-    from armsearch.robot.executive import SnapshotRecord
-    from armsearch.search.structured import SearchModel
 
 calibrate_app = typer.Typer(
     name="calibrate",
@@ -40,13 +41,6 @@ calibrate_app = typer.Typer(
 
 #: Backends that render pictures and run the detector on them.
 ROBOT_BACKENDS = ("pybullet",)
-DEFAULT_PIXELS = 96
-
-
-def check_pixels(pixels: int) -> int:
-    if pixels < 16 or pixels > 1024:
-        raise ArmsearchError(f"--pixels {pixels}: the camera image side must be 16..1024 pixels (e.g. 96)")
-    return pixels
 
 
 def _check_backend(backend: str) -> None:
@@ -81,7 +75,7 @@ def collect(
     check_pixels(pixels)
     if samples < 1:
         raise ArmsearchError(f"--samples {samples}: give at least one snapshot (e.g. 2000)")
-    search = load_search(scenario)
+    search = api.load(scenario)
     toml = search.scenario.to_toml() if search.scenario is not None else ""
     label = f"{backend}-{pixels}px"  # a resumed run must render the same pictures
     run_key = run_key_for(search.name, toml, label, seed)
@@ -195,8 +189,8 @@ def timing(
 
     if episodes < 1:
         raise ArmsearchError(f"--episodes {episodes}: give at least one episode (e.g. 50)")
-    search = load_search(scenario)
-    planner = _planner_factory(planner_name, None, time_s, "auto")(search)
+    search = api.load(scenario)
+    planner = planner_factory(planner_name, None, time_s, "auto")(search)
     with PybulletWorld(search, WorldConfig(pixels=16), seed=seed) as world:
         result = calibrate_timing(world, planner, episodes, seed)
     out.print(escape(f"{search.name}: {result.moves} moves of {episodes} {planner_name} episodes: the arm takes "
@@ -206,98 +200,3 @@ def timing(
     out.print(escape(result.toml()), soft_wrap=True)
     if as_json:
         print_json({"scenario": search.name, "planner": planner_name, "episodes": episodes} | result.as_json())
-
-
-# ---------------------------------------------------------------------------- run --backend pybullet
-
-
-def _planner_factory(planner_name: str, policy_file: Path | None, time_s: float, formulation: str) -> Any:
-    """A factory SearchModel -> Planner: the planner is built on the model restricted to the reachable
-    viewpoints."""
-    from armsearch.cli.search_commands import build_planner, check_planner_name
-
-    check_planner_name(planner_name)
-
-    def build(search: SearchModel) -> Planner:
-        return build_planner(search, planner_name, policy_file, time_s, formulation)
-
-    return build
-
-
-def run_pybullet(search: SearchModel, *, planner_name: str, policy_file: Path | None, seed: int, time_s: float,
-                 formulation: str, max_snapshots: int | None, png: Path | None, gif: Path | None,
-                 log_path: Path | None, images: Path | None, pixels: int, as_json: bool) -> dict[str, Any]:
-    """The ``run --backend pybullet`` command: the executive in the simulated world, printed step by step;
-    returns the summary (``--json`` prints it too)."""
-    from armsearch.robot.executive import build_world_and_detector, run_robot_search, save_robot_gif
-    from armsearch.robot.runlog import RunLog
-
-    check_pixels(pixels)
-    if images is not None and log_path is None:
-        raise ArmsearchError("--images is where the run log keeps the camera images; give --log run.db too")
-    factory = _planner_factory(planner_name, policy_file, time_s, formulation)
-    log = RunLog(log_path, images) if log_path is not None else None
-    runs_before = len(log.runs()) if log is not None else 0
-    taken: list[str] = []
-    world, detector = build_world_and_detector(search, pixels=pixels, seed=seed)
-
-    def show_step(step: Step, record: SnapshotRecord) -> None:
-        taken.append(f"{step.name} -> {step.observation}")
-        out.print(f"{step.index:4d}  r{step.block[0]}c{step.block[1]:<3d} {step.zoom:4d}  {step.observation}  "
-                  f"{step.max_belief:6.3f}  {step.entropy_bits:6.2f}  {step.travel_m:6.3f}  "
-                  f"{record.detection.confidence:5.2f}", soft_wrap=True)
-
-    def show_fault(attempt: int, viewpoint: int, kind: str, outcome: str, message: str) -> None:
-        out.print(f"   !  attempt {attempt}: {kind} fault, {outcome}: {escape(message)}", soft_wrap=True)
-
-    try:
-        out.print(f"[bold]search[/] {escape(search.name)} in pybullet ({pixels}x{pixels} px), planner "
-                  f"{planner_name}, seed {seed}")
-        out.print("step  block  zoom  obs  max b  entropy  travel m  conf", soft_wrap=True)
-        try:
-            result = run_robot_search(search, factory, world, detector, seed=seed, log=log,
-                                      max_snapshots=max_snapshots, on_step=show_step, on_fault=show_fault,
-                                      planner_name=planner_name, scene_views=gif is not None)
-        except KeyboardInterrupt:
-            err.print(f"[yellow]interrupted[/] after {len(taken)} snapshots"
-                      + (f"; last {escape(taken[-1])}" if taken else ""))
-            if log is not None and len(log.runs()) > runs_before:
-                err.print(escape(log.format_summary(log.runs()[-1]["run_id"])))
-            raise typer.Exit(130) from None
-    finally:
-        world.close()
-        if log is not None:
-            log.close()
-    episode = result.episode
-    summary = result.summary()
-    verdict = "[green]correct[/]" if episode.correct else "[red]wrong[/]"
-    out.print(f"declared {escape(str(summary['declared']))} ({verdict}; truth {escape(str(summary['truth']))}) after "
-              f"{episode.snapshots} snapshots ({len(episode.faults)} skipped attempts), {episode.travel_m:.3f} m "
-              f"of camera travel, {episode.localize_seconds:.2f} s of robot time, stopped by the {episode.stopped_by}")
-    if result.reach is None:
-        out.print("reach: none (no block was localized)")
-    else:
-        x, y, z = result.reach_target_m or (0.0, 0.0, 0.0)
-        out.print(f"reach at ({x:.3f}, {y:.3f}, {z:.3f}) m: "
-                  + ("[green]contact[/]" if result.reached else "[red]no contact[/]")
-                  + f" — {escape(result.reach.detail)}")
-    if not search.is_static:
-        outcome = ("[red]the object left the workspace first[/]" if episode.gone
-                   else "[green]success[/]" if episode.success else "[red]failure[/]")
-        out.print(f"outcome: {outcome}; robot clock {result.robot_seconds:.2f} s (object now "
-                  f"{escape(str(summary['final_truth']))})")
-    if log_path is not None:
-        out.print(escape(f"log: {log_path} (run {result.run_id})"))
-    if png is not None:
-        from armsearch.evaluation.figures import save_search_png
-
-        png.parent.mkdir(parents=True, exist_ok=True)
-        out.print(escape(f"belief maps: {save_search_png(result.search, episode, png)}"))
-    if gif is not None:
-        if result.records:
-            out.print(escape(f"animation: {save_robot_gif(result, gif)}"))
-        else:
-            err.print("[yellow]warning:[/] no snapshot was taken, so no GIF was written")
-    if as_json:
-        print_json(summary)
-    return summary

@@ -1,4 +1,6 @@
-"""Commands on search scenarios: ``describe``, ``plan``, ``export``, ``run`` and ``demo``."""
+"""Commands on search scenarios: ``describe``, ``plan``, ``export``, ``run`` (on the model, or ``--backend
+pybullet``: the executive in the simulated world, its ``--json`` summary with ``robot_seconds``, ``gone``,
+``success`` and ``contact_s``) and ``demo``. They parse, call :mod:`armsearch.api` and print."""
 
 from __future__ import annotations
 
@@ -10,32 +12,31 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from armsearch.cli.common import BoundsDisplay, JsonOption, app, err, fmt_value, out, print_json, user_errors
+from armsearch import api
+from armsearch.cli.common import (
+    DEFAULT_PIXELS,
+    FormulationOption,
+    JsonOption,
+    ScenarioArgument,
+    app,
+    build_planner,
+    check_pixels,
+    err,
+    fmt_value,
+    out,
+    planner_factory,
+    print_json,
+    solve_policy,
+    user_errors,
+)
 from armsearch.pomdp.errors import ArmsearchError
-from armsearch.solvers.base import Budget
 
 if TYPE_CHECKING:
-    from armsearch.evaluation.episode import Episode, Step
-    from armsearch.planners.base import Planner
-    from armsearch.search.planning import ScenarioPolicy
+    from armsearch.evaluation.episode import Step
+    from armsearch.robot.executive import SnapshotRecord
     from armsearch.search.structured import SearchModel
-
-ScenarioArgument = Annotated[str | None, typer.Argument(
-    help="A scenario TOML file or a built-in scenario name (`armsearch scenarios` lists them); omitted: the "
-         "built-in seed-box scenario.", show_default=False)]
-FormulationOption = Annotated[str, typer.Option(
-    help="auto (camera in the action when motion is free, else in the state), camera-in-action or "
-         "camera-in-state.")]
 
 BACKENDS = ("model", "pybullet")
-
-
-def load_search(scenario: str | Path | None) -> SearchModel:
-    """The search model of a scenario file or built-in name (None: the default scenario)."""
-    from armsearch.search.scenario import scenario_by_name_or_path
-    from armsearch.search.structured import SearchModel
-
-    return SearchModel.from_scenario(scenario_by_name_or_path(scenario))
 
 
 @app.command()
@@ -56,20 +57,13 @@ def scenarios(as_json: JsonOption = False) -> None:
         print_json({"scenarios": rows})
 
 
-def _check_formulation(value: str) -> Any:
-    allowed = ("auto", "camera-in-action", "camera-in-state")
-    if value not in allowed:
-        raise ArmsearchError(f"--formulation {value!r} is not one of: {', '.join(allowed)}")
-    return value
-
-
 @app.command()
 @user_errors
 def describe(scenario: ScenarioArgument = None, as_json: JsonOption = False) -> None:
     """Sizes per formulation, distance classes, Num(i, d) and the detection table of a scenario."""
     from armsearch.search.describe import describe as describe_search
 
-    search = load_search(scenario)
+    search = api.load(scenario)
     info = describe_search(search)
     out.print(f"[bold]{escape(search.summary())}[/]")
     sizes = Table(title="sizes per formulation", title_justify="left")
@@ -115,18 +109,6 @@ def describe(scenario: ScenarioArgument = None, as_json: JsonOption = False) -> 
         print_json(info)
 
 
-def solve_policy(search: SearchModel, solver: str, time_s: float, precision: float, formulation: str,
-           show_progress: bool = True) -> ScenarioPolicy:
-    from armsearch.search.planning import solve_scenario
-
-    if time_s <= 0:
-        raise ArmsearchError("--time must be positive")
-    with BoundsDisplay(solver, enabled=show_progress) as display:
-        policy, _ = solve_scenario(search, solver, Budget(time_s=time_s, precision=precision),
-                                   _check_formulation(formulation), progress=display)
-    return policy
-
-
 @app.command()
 @user_errors
 def plan(
@@ -139,7 +121,7 @@ def plan(
     as_json: JsonOption = False,
 ) -> None:
     """Solve a scenario offline; write its policy for `armsearch run --policy`."""
-    search = load_search(scenario)
+    search = api.load(scenario)
     policy = solve_policy(search, solver, time_s, precision, formulation)
     if output is not None:
         policy.save(output)
@@ -168,7 +150,7 @@ def export(
 
     if file_format not in ("pomdp", "pomdpx"):
         raise ArmsearchError(f"--format {file_format!r} is not one of: pomdp, pomdpx")
-    search = load_search(scenario)
+    search = api.load(scenario)
     model = export_scenario(search, output, file_format)  # type: ignore[arg-type]
     out.print(escape(f"wrote {output} ({file_format}): {model.summary()}"))
     if as_json:
@@ -185,46 +167,16 @@ def _print_step(step: Step) -> None:
               soft_wrap=True)
 
 
-def check_planner_name(planner_name: str) -> None:
-    from armsearch.planners import PLANNER_NAMES
-
-    if planner_name not in PLANNER_NAMES:
-        raise ArmsearchError(f"--planner {planner_name!r} is not one of: {', '.join(PLANNER_NAMES)}")
-
-
-def build_planner(search: SearchModel, planner_name: str, policy_file: Path | None, time_s: float,
-                  formulation: str) -> Planner:
-    """The ``--planner`` for ``search``: its offline policy from ``--policy``, or solved first when it needs one."""
-    from armsearch.planners import make_planner, needs_offline_policy
-    from armsearch.search.planning import ScenarioPolicy
-
-    check_planner_name(planner_name)
-    policy = None
-    if policy_file is not None:
-        policy = ScenarioPolicy.load(policy_file, search)
-    elif needs_offline_policy(planner_name):
-        err.print(f"[dim]no --policy given: solving the scenario first ({time_s:g} s budget)[/]")
-        policy = solve_policy(search, "sarsop", time_s, 1e-3, formulation)
-    return make_planner(planner_name, search, policy)
-
-
 def _run_search(search: SearchModel, planner_name: str, policy_file: Path | None, seed: int, time_s: float,
-                formulation: str, max_snapshots: int | None) -> Episode:
-    import numpy as np
-
-    from armsearch.evaluation.episode import ModelSensor, run_episode, sample_truth
-
+                formulation: str, max_snapshots: int | None) -> api.SearchRun:
     planner = build_planner(search, planner_name, policy_file, time_s, formulation)
-    rng = np.random.default_rng(seed)
-    truth = sample_truth(search, rng)
     out.print(f"[bold]search[/] {escape(search.name)}, planner {planner_name}, seed {seed}")
     out.print(STEP_HEADER, soft_wrap=True)
-    return run_episode(search, planner, ModelSensor(search, truth, rng), truth,
-                       max_snapshots=max_snapshots, on_step=_print_step)
+    return api.simulate(search, planner, seed, max_snapshots=max_snapshots, on_step=_print_step)
 
 
-def _report(search: SearchModel, episode: Episode) -> dict[str, Any]:
-    summary = episode.summary(search)
+def _report(search: SearchModel, run: api.SearchRun) -> dict[str, Any]:
+    episode, summary = run.episode, run.to_json()
     verdict = "[green]correct[/]" if episode.correct else "[red]wrong[/]"
     out.print(f"declared {escape(str(summary['declared']))} ({verdict}; truth {escape(str(summary['truth']))}) after "
               f"{episode.snapshots} "
@@ -273,11 +225,9 @@ def run(
     """Run one search with the true placement from the prior (pybullet: rendered pictures, then the reach)."""
     if backend not in BACKENDS:
         raise ArmsearchError(f"--backend {backend!r} is not available; backends: {', '.join(BACKENDS)}")
-    search = load_search(scenario)
-    planner = default_planner(search) if planner is None else planner
+    search = api.load(scenario)
+    planner = api.default_planner(search) if planner is None else planner
     if backend == "pybullet":
-        from armsearch.cli.robot_commands import DEFAULT_PIXELS, run_pybullet
-
         run_pybullet(search, planner_name=planner, policy_file=policy, seed=seed, time_s=time_s,
                      formulation=formulation, max_snapshots=max_snapshots, png=png, gif=gif, log_path=log,
                      images=images, pixels=DEFAULT_PIXELS if pixels is None else pixels, as_json=as_json)
@@ -287,31 +237,18 @@ def run(
     if robot_only:
         raise ArmsearchError(f"{', '.join(robot_only)} apply to --backend pybullet only (the model backend takes "
                              "no pictures)")
-    episode = _run_search(search, planner, policy, seed, time_s, formulation, max_snapshots)
-    summary = _report(search, episode)
-    _figures(search, episode, png, gif)
+    result = _run_search(search, planner, policy, seed, time_s, formulation, max_snapshots)
+    summary = _report(search, result)
+    _figures(result, png, gif)
     if as_json:
         print_json(summary)
 
 
-def _figures(search: SearchModel, episode: Episode, png: Path | None, gif: Path | None) -> None:
-    from armsearch.evaluation.figures import save_search_gif, save_search_png
-
+def _figures(run: api.SearchRun, png: Path | None, gif: Path | None) -> None:
     if png is not None:
-        png.parent.mkdir(parents=True, exist_ok=True)
-        out.print(escape(f"belief maps: {save_search_png(search, episode, png)}"))
+        out.print(escape(f"belief maps: {run.plot(png)}"))
     if gif is not None:
-        gif.parent.mkdir(parents=True, exist_ok=True)
-        out.print(escape(f"animation: {save_search_gif(search, episode, gif)}"))
-
-
-#: The planner for a moving object, whose offline (camera-in-state) policy would be too large to solve.
-ONLINE_PLANNER = "rollout"
-
-
-def default_planner(search: SearchModel) -> str:
-    """``policy`` for a static object, the online :data:`ONLINE_PLANNER` for a moving one."""
-    return "policy" if search.is_static else ONLINE_PLANNER
+        out.print(escape(f"animation: {run.animate(gif)}"))
 
 
 @app.command()
@@ -329,27 +266,25 @@ def demo(
     """A scenario end to end (default: the built-in seed-box): describe, plan, search on the model, draw the
     beliefs; then the same planner drives the simulated arm, which reaches for the object. A static scenario
     is solved offline and searched with its policy; a moving one with the rollout planner."""
-    search = load_search(scenario_name)
+    search = api.load(scenario_name)
     out.print(f"[bold]armsearch demo[/] — {escape(search.summary())}")
     for note in search.notes:
         out.print(f"[dim]note: {escape(note)}[/]")
     out_dir.mkdir(parents=True, exist_ok=True)
     policy_file: Path | None = None
-    planner_name = default_planner(search)
+    planner_name = api.default_planner(search)
     if planner_name == "policy":
         policy_file = out_dir / "policy.npz"
         solve_policy(search, "sarsop", time_s, 1e-3, "auto").save(policy_file)
     else:
         out.print(f"[dim]the object moves: searching with the {planner_name} planner (online, on the drift "
                   "model)[/]")
-    episode = _run_search(search, planner_name, policy_file, seed, time_s, "auto", None)
-    summary = _report(search, episode)
-    _figures(search, episode, out_dir / "search.png", out_dir / "search.gif")
+    searched = _run_search(search, planner_name, policy_file, seed, time_s, "auto", None)
+    summary = _report(search, searched)
+    _figures(searched, out_dir / "search.png", out_dir / "search.gif")
     (out_dir / "episode.json").write_text(json.dumps(summary, indent=2))
     result = summary | {"png": str(out_dir / "search.png"), "gif": str(out_dir / "search.gif")}
     if arm:
-        from armsearch.cli.robot_commands import DEFAULT_PIXELS, run_pybullet
-
         out.print("")
         arm_summary = run_pybullet(search, planner_name=planner_name, policy_file=policy_file, seed=seed,
                                    time_s=time_s, formulation="auto", max_snapshots=None, png=None,
@@ -359,3 +294,85 @@ def demo(
         result["arm"] = arm_summary | {"gif": str(out_dir / "arm.gif")}
     if as_json:
         print_json(result)
+
+
+# ---------------------------------------------------------------------------- run --backend pybullet
+
+
+def run_pybullet(search: SearchModel, *, planner_name: str, policy_file: Path | None, seed: int, time_s: float,
+                 formulation: str, max_snapshots: int | None, png: Path | None, gif: Path | None,
+                 log_path: Path | None, images: Path | None, pixels: int, as_json: bool) -> dict[str, Any]:
+    """The ``run --backend pybullet`` command: the executive in the simulated world, printed step by step;
+    returns the summary (``--json`` prints it too)."""
+    from armsearch.robot.executive import build_world_and_detector, run_robot_search, save_robot_gif
+    from armsearch.robot.runlog import RunLog
+
+    check_pixels(pixels)
+    if images is not None and log_path is None:
+        raise ArmsearchError("--images is where the run log keeps the camera images; give --log run.db too")
+    factory = planner_factory(planner_name, policy_file, time_s, formulation)
+    log = RunLog(log_path, images) if log_path is not None else None
+    runs_before = len(log.runs()) if log is not None else 0
+    taken: list[str] = []
+    world, detector = build_world_and_detector(search, pixels=pixels, seed=seed)
+
+    def show_step(step: Step, record: SnapshotRecord) -> None:
+        taken.append(f"{step.name} -> {step.observation}")
+        out.print(f"{step.index:4d}  r{step.block[0]}c{step.block[1]:<3d} {step.zoom:4d}  {step.observation}  "
+                  f"{step.max_belief:6.3f}  {step.entropy_bits:6.2f}  {step.travel_m:6.3f}  "
+                  f"{record.detection.confidence:5.2f}", soft_wrap=True)
+
+    def show_fault(attempt: int, viewpoint: int, kind: str, outcome: str, message: str) -> None:
+        out.print(f"   !  attempt {attempt}: {kind} fault, {outcome}: {escape(message)}", soft_wrap=True)
+
+    try:
+        out.print(f"[bold]search[/] {escape(search.name)} in pybullet ({pixels}x{pixels} px), planner "
+                  f"{planner_name}, seed {seed}")
+        out.print("step  block  zoom  obs  max b  entropy  travel m  conf", soft_wrap=True)
+        try:
+            result = run_robot_search(search, factory, world, detector, seed=seed, log=log,
+                                      max_snapshots=max_snapshots, on_step=show_step, on_fault=show_fault,
+                                      planner_name=planner_name, scene_views=gif is not None)
+        except KeyboardInterrupt:
+            err.print(f"[yellow]interrupted[/] after {len(taken)} snapshots"
+                      + (f"; last {escape(taken[-1])}" if taken else ""))
+            if log is not None and len(log.runs()) > runs_before:
+                err.print(escape(log.format_summary(log.runs()[-1]["run_id"])))
+            raise typer.Exit(130) from None
+    finally:
+        world.close()
+        if log is not None:
+            log.close()
+    episode = result.episode
+    summary = result.summary()
+    verdict = "[green]correct[/]" if episode.correct else "[red]wrong[/]"
+    out.print(f"declared {escape(str(summary['declared']))} ({verdict}; truth {escape(str(summary['truth']))}) after "
+              f"{episode.snapshots} snapshots ({len(episode.faults)} skipped attempts), {episode.travel_m:.3f} m "
+              f"of camera travel, {episode.localize_seconds:.2f} s of robot time, stopped by the {episode.stopped_by}")
+    if result.reach is None:
+        out.print("reach: none (no block was localized)")
+    else:
+        x, y, z = result.reach_target_m or (0.0, 0.0, 0.0)
+        out.print(f"reach at ({x:.3f}, {y:.3f}, {z:.3f}) m: "
+                  + ("[green]contact[/]" if result.reached else "[red]no contact[/]")
+                  + f" — {escape(result.reach.detail)}")
+    if not search.is_static:
+        outcome = ("[red]the object left the workspace first[/]" if episode.gone
+                   else "[green]success[/]" if episode.success else "[red]failure[/]")
+        out.print(f"outcome: {outcome}; robot clock {result.robot_seconds:.2f} s (object now "
+                  f"{escape(str(summary['final_truth']))})")
+    if log_path is not None:
+        out.print(escape(f"log: {log_path} (run {result.run_id})"))
+    if png is not None:
+        from armsearch.evaluation.figures import save_search_png
+
+        png.parent.mkdir(parents=True, exist_ok=True)
+        out.print(escape(f"belief maps: {save_search_png(result.search, episode, png)}"))
+    if gif is not None:
+        if result.records:
+            out.print(escape(f"animation: {save_robot_gif(result, gif)}"))
+        else:
+            err.print("[yellow]warning:[/] no snapshot was taken, so no GIF was written")
+    if as_json:
+        print_json(summary)
+    return summary

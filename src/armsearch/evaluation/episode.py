@@ -225,14 +225,21 @@ def sample_truth(search: SearchModel, rng: np.random.Generator) -> int:
     return int(rng.choice(search.n_hypotheses, p=search.prior))
 
 
-def run_episode(search: SearchModel, planner: Planner, sensor: Sensor, truth: int, *,
+def run_episode(search: SearchModel, planner: Planner, sensor: Sensor, truth: int | None = None, *,
                 max_snapshots: int | None = None, on_step: Callable[[Step], None] | None = None,
                 on_fault: Callable[[Fault], None] | None = None) -> Episode:
     """Search until the stop rule, the planner or the snapshot budget ends it, then push a declared block.
 
-    ``max_snapshots`` (default: the scenario's ``stop.max_snapshots``) bounds the attempts, snapshots
-    plus skipped ones; ``on_step`` sees every snapshot, ``on_fault`` every :class:`SnapshotSkipped`.
+    ``truth`` is the true hypothesis at the start (default: the sensor's ``truth`` attribute, which a
+    :class:`ModelSensor` has). ``max_snapshots`` (default: the scenario's ``stop.max_snapshots``) bounds
+    the attempts, snapshots plus skipped ones; ``on_step`` sees every snapshot, ``on_fault`` every
+    :class:`SnapshotSkipped`.
     """
+    if truth is None:
+        if getattr(sensor, "truth", None) is None:
+            raise ArmsearchError("run_episode: give the true hypothesis (truth=...) or a sensor with a truth "
+                                 "attribute")
+        truth = int(sensor.truth)  # type: ignore[attr-defined]
     scenario = search.scenario
     budget = max_snapshots if max_snapshots is not None else (scenario.stop.max_snapshots if scenario else 40)
     started = time.perf_counter()
@@ -284,7 +291,36 @@ def run_episode(search: SearchModel, planner: Planner, sensor: Sensor, truth: in
             break
     if declaration is None:
         declaration = best_declaration(search, belief)
-    localized_at = clock
+    ending = conclude(search, sensor, belief, declaration, stopped_by, pose, picture_s, clock, truth)
+    return Episode(truth, search.prior.copy(), steps, declaration, stopped_by, ending.correct,
+                   time.perf_counter() - started, faults, clock, ending.robot_seconds, ending.final_truth,
+                   ending.intercepted, ending.reach, search.gone_index, ending.success_probability, ending.success)
+
+
+@dataclass(frozen=True)
+class Ending:
+    """How a search ended once declared: the push (if any), the judgement and the robot clock after it."""
+
+    reach: ReachPlan | None
+    intercepted: bool | None
+    correct: bool
+    success: bool
+    success_probability: float
+    #: the true hypothesis at the last picture (what the declaration is judged against) and at the end
+    judged_truth: int
+    final_truth: int
+    robot_seconds: float
+
+
+def conclude(search: SearchModel, sensor: Sensor, belief: np.ndarray, declaration: Declaration,
+             stopped_by: StopReason, pose: int, picture_s: float, clock: float, truth: int) -> Ending:
+    """End a search declared ``declaration`` at robot time ``clock`` (belief of the picture at ``picture_s``,
+    camera at ``pose``): push a declared block (not after the budget), judge it against the sensor's truth
+    (``sensor.truth``; ``truth``, the one at the start, for a sensor that does not say).
+
+    A static object is pushed where it was seen, so success is the declaration being right; a moving one
+    must also be met by the push before it leaves; "absent" or "gone" succeed when nothing is there.
+    """
     judged = int(getattr(sensor, "truth", truth))  # the truth at the last picture, which the belief is about
     reach, intercepted, target = None, None, declaration.target
     if isinstance(target, tuple):
@@ -297,7 +333,6 @@ def run_episode(search: SearchModel, planner: Planner, sensor: Sensor, truth: in
             clock = max(clock, at)
         elif not search.is_static:
             intercepted = False  # a moving object that was not pushed was not caught
-    # a static object is pushed where it was seen: success is the declaration being right
     if search.is_static:
         probability = declaration.probability
     elif intercepted is False and reach is None:
@@ -310,6 +345,4 @@ def run_episode(search: SearchModel, planner: Planner, sensor: Sensor, truth: in
         succeeded = judged == search.absent_index
     else:
         succeeded = correct and intercepted is not False and final != search.gone_index
-    return Episode(truth, search.prior.copy(), steps, declaration, stopped_by, correct,
-                   time.perf_counter() - started, faults, localized_at, clock, final,
-                   intercepted, reach, search.gone_index, probability, succeeded)
+    return Ending(reach, intercepted, bool(correct), bool(succeeded), float(probability), judged, final, clock)

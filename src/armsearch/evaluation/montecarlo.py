@@ -43,6 +43,7 @@ from armsearch.evaluation.bounds import information_lower_bound
 from armsearch.evaluation.controlvariates import episode_luck
 from armsearch.evaluation.episode import ModelSensor, Reading, run_episode, sample_truth
 from armsearch.evaluation.metrics import CONFIDENCE, EpisodeRecord, PlannerMetrics, summarize
+from armsearch.evaluation.sink import ResultSink
 from armsearch.planners.base import Decision, Planner
 from armsearch.pomdp.errors import ArmsearchError
 from armsearch.search.detection import OBSERVATIONS
@@ -50,7 +51,6 @@ from armsearch.search.scenario import parse_scenario
 from armsearch.search.structured import SearchModel
 
 if TYPE_CHECKING:
-    from armsearch.evaluation.store import ResultStore
     from armsearch.search.planning import ScenarioPolicy
 
 #: Stream tags of the common random numbers: [seed, episode, TAG, ...].
@@ -389,14 +389,15 @@ def _default_chunk_size(episodes: int, workers: int) -> int:
 def evaluate_planners(search: SearchModel, planner_specs: Sequence[PlannerSpecLike], episodes: int, seed: int,
                       workers: int = 1, scheduler: str | Any | None = None,
                       progress: ProgressCallback | None = None, *, max_snapshots: int | None = None,
-                      chunk_size: int | None = None, store: ResultStore | None = None,
+                      chunk_size: int | None = None, store: ResultSink | None = None,
                       bound_confidence: float | None = None) -> EvaluationResult:
     """Run every planner on episodes ``0 .. episodes - 1`` with common random numbers.
 
     ``workers=1`` runs here; ``workers > 1`` uses a process pool; ``scheduler`` (an address
     ``"tcp://HOST:PORT"`` or a ``distributed.Client``) runs the chunks on Dask instead. ``progress(done,
-    total)`` is called as chunks finish, counted in planner-episodes. With ``store``, the run is recorded
-    first and each chunk is appended in its own transaction as it arrives, so an interrupted evaluation
+    total)`` is called as chunks finish, counted in planner-episodes. With ``store`` (a :class:`ResultSink`,
+    e.g. a :class:`~armsearch.evaluation.store.ResultStore`), the run is recorded first and each chunk is
+    appended as it arrives (the SQLite store: in its own transaction), so an interrupted evaluation
     keeps every finished chunk. The lower bound is :func:`information_lower_bound` at
     ``bound_confidence`` (default: the scenario's ``stop.confidence``); None for a drifting object, which
     the bound's argument (a fixed true hypothesis) does not cover.

@@ -132,7 +132,8 @@ def _or_nan(value: float | None) -> float:
 
 
 class ResultStore:
-    """An append-only SQLite file of evaluation runs; usable as a context manager."""
+    """An append-only SQLite file of evaluation runs; usable as a context manager. It is the
+    :class:`~armsearch.evaluation.sink.ResultSink` that ``evaluate_planners(..., store=...)`` writes to."""
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
