@@ -29,8 +29,9 @@ from rich.console import Console
 from rich.table import Table
 
 from armsearch.evaluation.episode import ModelSensor, run_episode, sample_truth
-from armsearch.planners.lookahead import EndValues, LookaheadPlanner
+from armsearch.planners.lookahead import LookaheadPlanner
 from armsearch.search import SearchModel, default_scenario, scenario_from_dict
+from armsearch.search.onestep import EndValues
 from armsearch.search.structured import HOME
 
 TARGETS_S = {20: 0.05, 100: 1.0}  # the per-decision targets

@@ -85,21 +85,22 @@ def run_scenario(scenario: Scenario, planners: list[str], episodes: int, seed: i
 
 
 def verdict(block: dict[str, Any], pomdp_planners: tuple[str, ...]) -> dict[str, Any]:
-    """The best POMDP planner: fewest robot seconds among those at least as successful as both baselines."""
+    """The best POMDP planner: fewest robot seconds among those at least as successful as both baselines
+    (paired point estimates); when there is none, among those whose paired success intervals against both
+    reach 0 (not shown to be less successful: ``success`` is then ``"tied"``)."""
     rows = block["rows"]
-    eligible = []
-    for name in pomdp_planners:
-        if name not in rows:
-            continue
-        against = rows[name]["versus"]
-        if all(ref in against and against[ref]["success"].mean >= 0 for ref in BASELINES):
-            eligible.append(name)
+    candidates = [n for n in pomdp_planners if n in rows and all(ref in rows[n]["versus"] for ref in BASELINES)]
+    success = "at least theirs"
+    eligible = [n for n in candidates if all(rows[n]["versus"][ref]["success"].mean >= 0 for ref in BASELINES)]
     if not eligible:
-        return {"best": None, "beats_both": False}
+        success = "tied"
+        eligible = [n for n in candidates if all(rows[n]["versus"][ref]["success"].high >= 0 for ref in BASELINES)]
+    if not eligible:
+        return {"best": None, "beats_both": False, "success": "lower"}
     best = min(eligible, key=lambda n: rows[n]["metrics"].robot_seconds.mean)
     against = rows[best]["versus"]
     beats = all(against[ref]["robot_seconds"].high < 0 for ref in BASELINES)
-    return {"best": best, "beats_both": beats}
+    return {"best": best, "beats_both": beats, "success": success}
 
 
 def print_table(console: Console, blocks: list[dict[str, Any]], episodes: int) -> None:
@@ -166,13 +167,15 @@ def main() -> None:
     verdicts = {block["scenario"]: verdict(block, pomdp_planners) for block in blocks}
     for scenario, v in verdicts.items():
         if v["best"] is None:
-            console.print(f"{scenario}: no POMDP planner is at least as successful as greedy and flow-sweep")
+            console.print(f"{scenario}: every POMDP planner is less successful than greedy or flow-sweep")
             continue
         rows = next(b for b in blocks if b["scenario"] == scenario)["rows"][v["best"]]["versus"]
         console.print(f"{scenario}: best POMDP planner {v['best']}: robot seconds "
                       f"{fmt(rows['greedy']['robot_seconds'])} vs greedy, {fmt(rows['flow-sweep']['robot_seconds'])} "
                       f"vs flow-sweep; {'beats both' if v['beats_both'] else 'does NOT beat both'} "
-                      "(intervals excluding 0), at success at least theirs")
+                      f"(intervals excluding 0), at success {v['success']} (success "
+                      f"{fmt(rows['greedy']['success'], 3)} vs greedy, {fmt(rows['flow-sweep']['success'], 3)} vs "
+                      "flow-sweep)")
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(as_json(blocks, verdicts), indent=1))

@@ -13,7 +13,7 @@ from armsearch.pomdp.errors import ModelError
 from armsearch.pomdp.model import TabularPOMDP
 from armsearch.pomdp.problems import tiger
 from armsearch.solvers.backup import point_backup, prune_pointwise_dominated
-from armsearch.solvers.bounds import BlindSolver, FIBSolver, QMDPSolver, blind_values, fib_values, qmdp_values
+from armsearch.solvers.qmdp_fib_blind import BlindSolver, FIBSolver, QMDPSolver, blind_values, fib_values, qmdp_values
 from strategies import beliefs_for, random_models
 
 TIGER_OPTIMUM = 19.3711

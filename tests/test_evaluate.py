@@ -11,7 +11,6 @@ from armsearch.pomdp.model import TabularPOMDP
 from armsearch.pomdp.policy import AlphaVectorPolicy
 from armsearch.pomdp.problems import tiger
 from armsearch.solvers.backup import point_backup
-from armsearch.solvers.bounds import blind_values
 from armsearch.solvers.evaluate import (
     EvaluationError,
     ModelSampler,
@@ -19,6 +18,7 @@ from armsearch.solvers.evaluate import (
     exact_policy_value,
     monte_carlo,
 )
+from armsearch.solvers.qmdp_fib_blind import blind_values
 from strategies import random_models
 
 LISTEN = AlphaVectorPolicy(np.zeros((1, 2)), np.array([0]))

@@ -25,7 +25,8 @@ from armsearch.evaluation.montecarlo import EvaluationError, PlannerSpec, Policy
 from armsearch.evaluation.plots import PLOT_FILES, empirical_cdf, success_by_budget
 from armsearch.evaluation.specs import RegistryPolicySpec, planner_spec
 from armsearch.planners import PLANNER_NAMES
-from armsearch.planners.lookahead import LookaheadPlanner, MaxLeaf, PolicyLeaf
+from armsearch.planners.leaves import MaxLeaf, PolicyLeaf
+from armsearch.planners.lookahead import LookaheadPlanner
 from armsearch.search import SearchModel, default_scenario
 from armsearch.search.planning import ScenarioPolicy
 

@@ -19,8 +19,8 @@ from armsearch.pomdp.model import TabularPOMDP
 from armsearch.pomdp.problems import tiger
 from armsearch.solvers import make_solver
 from armsearch.solvers.base import Budget, Progress
-from armsearch.solvers.bounds import fib_values
 from armsearch.solvers.exact import ExactValueIteration, cross_sum, dominate, purge, reachable_beliefs
+from armsearch.solvers.qmdp_fib_blind import fib_values
 
 # APPL SARSOP's converged bracket of V*(b0) for Tiger at discount 0.95 (REFERENCE.tsv).
 TIGER_LB, TIGER_UB = 19.3711, 19.3721

@@ -13,10 +13,6 @@ from pathlib import Path
 
 PACKAGE = "armsearch"
 SOURCE = Path(__file__).resolve().parents[1] / "src" / PACKAGE
-#: Circles known and owned elsewhere, to be ended there (any other circle fails the test): robot/arm.py,
-#: camera.py and scene.py import PybulletWorld for their type hints while robot/world.py builds them.
-KNOWN_CIRCLES: frozenset[frozenset[str]] = frozenset({frozenset(
-    {"armsearch.robot.arm", "armsearch.robot.camera", "armsearch.robot.scene", "armsearch.robot.world"})})
 #: The layers under the front door (armsearch.api): none of them may import it or the command line.
 BELOW_API = ("pomdp", "solvers", "search", "planners", "evaluation", "robot")
 
@@ -68,10 +64,9 @@ def import_graph(root: Path = SOURCE) -> dict[str, set[str]]:
     return {name: imports_of(name, path, modules) for name, path in modules.items()}
 
 
-def find_cycles(graph: dict[str, set[str]], known: frozenset[frozenset[str]] = frozenset()) -> list[list[str]]:
+def find_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     """One circle per strongly connected component of more than one module (Tarjan), as ``[a, b, ..., a]``
-    (a shortest one through the component's first module); a component that is exactly one of ``known`` is
-    left out."""
+    (a shortest one through the component's first module)."""
     index: dict[str, int] = {}
     low: dict[str, int] = {}
     stack: list[str] = []
@@ -102,7 +97,7 @@ def find_cycles(graph: dict[str, set[str]], known: frozenset[frozenset[str]] = f
     for node in sorted(graph):
         if node not in index:
             connect(node)
-    return [_circle_in(graph, component) for component in components if frozenset(component) not in known]
+    return [_circle_in(graph, component) for component in components]
 
 
 def _circle_in(graph: dict[str, set[str]], component: set[str]) -> list[str]:
@@ -129,7 +124,7 @@ def _circle_in(graph: dict[str, set[str]], component: set[str]) -> list[str]:
 def test_the_module_graph_has_no_circles() -> None:
     graph = import_graph()
     assert len(graph) > 50 and "armsearch.cli.main" in graph["armsearch.__main__"]
-    cycles = find_cycles(graph, KNOWN_CIRCLES)
+    cycles = find_cycles(graph)
     assert not cycles, "import circles:\n" + "\n".join(" -> ".join(cycle) for cycle in cycles)
 
 

@@ -17,7 +17,6 @@ from armsearch.pomdp.problems import tiger
 from armsearch.solvers import make_solver
 from armsearch.solvers.backup import Backprojection, point_backup, point_backup_links
 from armsearch.solvers.base import Budget, Progress
-from armsearch.solvers.bounds import blind_policy, fib_values
 from armsearch.solvers.evaluate import ModelSampler, exact_policy_value
 from armsearch.solvers.pbvi import (
     MIN_NEW_DISTANCE,
@@ -29,6 +28,7 @@ from armsearch.solvers.pbvi import (
     expand_beliefs,
     perseus_stage,
 )
+from armsearch.solvers.qmdp_fib_blind import blind_policy, fib_values
 from strategies import random_models
 
 TIGER_LOWER, TIGER_UPPER = 19.3711, 19.3721  # APPL SARSOP's bracket on V*(b0)

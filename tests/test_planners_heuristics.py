@@ -17,15 +17,14 @@ from armsearch.planners.heuristics import (
     GreedyPlanner,
     IndexPlanner,
     RasterPlanner,
-    binary_entropy,
     boustrophedon_order,
     make_heuristic_planner,
-    snapshot_costs,
     tile_centres,
 )
 from armsearch.pomdp.belief import entropy
 from armsearch.pomdp.errors import ArmsearchError
 from armsearch.search import HOME, NOT_SEEN, SEEN, SearchModel, default_scenario, scenario_from_dict
+from armsearch.search.onestep import binary_entropy, snapshot_costs
 from armsearch.search.stopping import block_marginals
 
 

@@ -11,11 +11,12 @@ from hypothesis import strategies as st
 
 from armsearch.planners import make_planner
 from armsearch.planners.heuristics import GreedyPlanner
-from armsearch.planners.infogain import InformationLookaheadPlanner, entropies
+from armsearch.planners.infogain import InformationLookaheadPlanner
 from armsearch.pomdp.belief import entropy
 from armsearch.pomdp.errors import ModelError
 from armsearch.search import SEEN, SearchModel, default_scenario, scenario_from_dict
 from armsearch.search.detection import NOT_SEEN
+from armsearch.search.onestep import entropies
 from armsearch.search.stopping import block_marginals
 from armsearch.search.structured import HOME
 

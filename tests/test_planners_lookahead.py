@@ -12,17 +12,11 @@ from hypothesis import strategies as st
 
 from armsearch.evaluation.episode import ModelSensor, run_episode, sample_truth
 from armsearch.planners.base import Decision
-from armsearch.planners.lookahead import (
-    EndLeaf,
-    EndValues,
-    LookaheadPlanner,
-    MaxLeaf,
-    ModeUpperBound,
-    PolicyLeaf,
-    ZeroLeaf,
-)
+from armsearch.planners.leaves import EndLeaf, MaxLeaf, ModeUpperBound, PolicyLeaf, ZeroLeaf
+from armsearch.planners.lookahead import LookaheadPlanner
 from armsearch.pomdp.errors import ModelError
 from armsearch.search import SearchModel, default_scenario, scenario_from_dict
+from armsearch.search.onestep import EndValues
 from armsearch.search.planning import solve_scenario
 from armsearch.search.structured import HOME
 from armsearch.search.values import final_rewards, horizon_value

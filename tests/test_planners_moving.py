@@ -7,10 +7,11 @@ import pytest
 
 from armsearch.evaluation.episode import ModelSensor, run_episode, sample_truth
 from armsearch.planners import PLANNER_NAMES, make_planner
-from armsearch.planners.heuristics import FlowSweepPlanner, GreedyPlanner, binary_entropy, sweep_order
+from armsearch.planners.heuristics import FlowSweepPlanner, GreedyPlanner, sweep_order
 from armsearch.pomdp.model import TabularPOMDP
 from armsearch.search import SearchModel
 from armsearch.search.detection import SEEN
+from armsearch.search.onestep import binary_entropy
 from armsearch.search.scenario import builtin_scenario
 from armsearch.search.structured import HOME
 from test_search_motion import moving

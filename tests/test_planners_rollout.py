@@ -9,12 +9,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from armsearch.evaluation.episode import ModelSensor, run_episode, sample_truth
-from armsearch.planners.heuristics import GreedyPlanner, snapshot_costs
-from armsearch.planners.infogain import entropies
+from armsearch.planners.heuristics import GreedyPlanner
 from armsearch.planners.rollout import RolloutPlanner
 from armsearch.pomdp.errors import ModelError
 from armsearch.search import SearchModel, default_scenario, scenario_from_dict
 from armsearch.search.detection import SEEN
+from armsearch.search.onestep import entropies, snapshot_costs
 from armsearch.search.structured import HOME
 
 BUILT_IN = SearchModel.from_scenario(default_scenario())

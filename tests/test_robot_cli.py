@@ -25,14 +25,6 @@ def last_json(output: str) -> dict:
     return json.loads(output.strip().splitlines()[-1])
 
 
-def _needs_world() -> None:
-    try:
-        from armsearch.robot.detector import ColourShapeDetector  # noqa: F401
-        from armsearch.robot.world import PybulletWorld  # noqa: F401
-    except Exception as exc:
-        pytest.skip(f"the pybullet world or detector is not available: {type(exc).__name__}: {exc}")
-
-
 def _interrupt_detector_after(monkeypatch: pytest.MonkeyPatch, calls: int) -> None:
     """Make the detector raise KeyboardInterrupt (a Ctrl-C) on call number ``calls + 1``."""
     from armsearch.robot import detector as detector_module
@@ -54,7 +46,6 @@ def _interrupt_detector_after(monkeypatch: pytest.MonkeyPatch, calls: int) -> No
 
 @pytest.mark.slow
 def test_run_pybullet_localizes_reaches_logs_and_animates(tmp_path: Path) -> None:
-    _needs_world()
     gif, db = tmp_path / "search.gif", tmp_path / "run.db"
     result = runner.invoke(app, ["run", "--backend", "pybullet", "--planner", "greedy", "--seed", "7", "--pixels",
                                  "64", "--gif", str(gif), "--log", str(db), "--images", str(tmp_path / "img"),
@@ -79,7 +70,6 @@ def test_run_pybullet_localizes_reaches_logs_and_animates(tmp_path: Path) -> Non
 @pytest.mark.slow
 def test_run_pybullet_ctrl_c_exits_130_with_the_log_and_a_summary(tmp_path: Path,
                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
-    _needs_world()
     _interrupt_detector_after(monkeypatch, 1)
     db = tmp_path / "run.db"
     result = runner.invoke(app, ["run", "--backend", "pybullet", "--planner", "greedy", "--seed", "7", "--pixels",
@@ -117,7 +107,6 @@ def test_model_backend_summary_gains_the_fault_count() -> None:
 
 @pytest.mark.slow
 def test_collect_is_resumable_and_ctrl_c_keeps_what_it_wrote(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    _needs_world()
     db = tmp_path / "m.db"
     args = ["calibrate", "collect", "--samples", "4", "--pixels", "32", "--out", str(db), "--seed", "3", "--json"]
     first = runner.invoke(app, args)
@@ -241,7 +230,6 @@ def test_calibrate_help_lists_collect_and_fit() -> None:
 def test_calibrate_collect_and_fit_the_coupler_pin(tmp_path: Path) -> None:
     """The railway world's painted pin head is calibrated like the box: every (zoom, distance) cell of the
     coupler filled (the samples its collection scheme needs), and the fit loads into the scenario."""
-    _needs_world()
     from armsearch.robot.calibration import samples_needed
     from armsearch.search.scenario import builtin_scenario
 
@@ -264,7 +252,6 @@ def test_calibrate_collect_and_fit_the_coupler_pin(tmp_path: Path) -> None:
 
 
 def test_calibrate_timing_fits_the_arm_and_prints_a_timing_table(tmp_path: Path) -> None:
-    _needs_world()
     import tomllib
 
     from armsearch.search.scenario import builtin_scenario
@@ -283,7 +270,6 @@ def test_calibrate_timing_fits_the_arm_and_prints_a_timing_table(tmp_path: Path)
 
 @pytest.mark.slow
 def test_run_a_moving_scenario_on_the_arm_reports_robot_seconds_and_gone() -> None:
-    _needs_world()
     result = runner.invoke(app, ["run", "production-line", "--backend", "pybullet", "--planner", "greedy", "--seed",
                                  "1", "--json"])
     assert result.exit_code == 0, result.output

@@ -17,6 +17,7 @@ from armsearch.planners import make_planner
 from armsearch.planners.base import Decision
 from armsearch.robot.executive import (
     RobotSensor,
+    build_world_and_detector,
     image_problem,
     restrict_to_reachable,
     run_robot_search,
@@ -381,8 +382,6 @@ def test_gif_has_one_frame_per_step_plus_the_prior(tmp_path: Path) -> None:
 def test_unreachable_viewpoints_are_removed_with_a_warning() -> None:
     keep = np.ones(SEARCH.n_viewpoints, dtype=bool)
     keep[SEARCH.viewpoints.level == 3] = False  # the arm cannot rise to the zoom-3 height
-    if not hasattr(SearchModel, "restricted"):
-        pytest.skip("SearchModel.restricted is not written yet")
     world = FakeWorld(reachable=keep)
     with pytest.warns(UserWarning, match=r"removed 48 viewpoint\(s\)"):
         result, _ = run(world)
@@ -402,8 +401,6 @@ def test_no_reachable_viewpoint_is_a_clear_error() -> None:
 
 
 def test_a_planner_instance_cannot_plan_on_removed_viewpoints() -> None:
-    if not hasattr(SearchModel, "restricted"):
-        pytest.skip("SearchModel.restricted is not written yet")
     keep = np.ones(SEARCH.n_viewpoints, dtype=bool)
     keep[0] = False
     world = FakeWorld(reachable=keep)
@@ -447,13 +444,7 @@ def test_run_log_refuses_a_folder_and_garbage(tmp_path: Path) -> None:
 
 
 def _real_world() -> tuple[Any, Any]:
-    try:
-        from armsearch.robot.detector import ColourShapeDetector  # noqa: F401
-        from armsearch.robot.world import PybulletWorld, WorldConfig  # noqa: F401
-    except Exception as exc:  # not written yet, or broken
-        pytest.skip(f"the pybullet world or detector is not available: {type(exc).__name__}: {exc}")
-    from armsearch.robot.executive import build_world_and_detector
-
+    """The pybullet world and its detector (pybullet is a hard dependency: a broken world fails, never skips)."""
     return build_world_and_detector(SEARCH, pixels=64, seed=7)
 
 

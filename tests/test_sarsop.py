@@ -12,14 +12,19 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from armsearch.pomdp.cassandra import read_pomdp
 from armsearch.pomdp.model import TabularPOMDP
 from armsearch.pomdp.problems import tiger
-from armsearch.solvers import sarsop, upper_bound
+from armsearch.search import SearchModel, camera_in_action, default_scenario
+from armsearch.solvers import sarsop
+from armsearch.solvers import sawtooth as upper_bound
 from armsearch.solvers.base import Budget, Progress
-from armsearch.solvers.bounds import blind_policy, blind_values, fib_values
 from armsearch.solvers.evaluate import monte_carlo
+from armsearch.solvers.exact import ExactValueIteration
+from armsearch.solvers.pbvi import PerseusSolver
+from armsearch.solvers.qmdp_fib_blind import blind_policy, blind_values, fib_values
 from armsearch.solvers.sarsop import SARSOPSolver
-from armsearch.solvers.upper_bound import SawtoothUpperBound, fib_corners
+from armsearch.solvers.sawtooth import SawtoothUpperBound, fib_corners
 from strategies import random_models
 
 BENCHMARKS = Path(__file__).resolve().parents[1].parent / "shared" / "benchmarks" / "pomdp"
@@ -269,12 +274,11 @@ def test_pure_sarsop_without_policy_trials_still_converges() -> None:
     assert abs(result.lower - 19.3711) <= 1e-3
 
 
-def test_exact_solver_agrees_when_available() -> None:
-    exact_module = pytest.importorskip("armsearch.solvers.exact", reason="the exact solver is not written yet")
+def test_exact_solver_agrees() -> None:
     model = tiger()
     result = SARSOPSolver().solve(model, Budget(time_s=10.0, precision=1e-3))
-    exact = exact_module.ExactValueIteration().solve(model, Budget(time_s=30.0, precision=1e-4))
-    assert result.lower <= exact.upper + 1e-3 and result.upper >= exact.lower - 1e-3
+    exact_result = ExactValueIteration().solve(model, Budget(time_s=30.0, precision=1e-4))
+    assert result.lower <= exact_result.upper + 1e-3 and result.upper >= exact_result.lower - 1e-3
 
 
 def test_ctrl_c_returns_the_current_policy() -> None:
@@ -311,8 +315,7 @@ def test_time_budget_is_respected_and_bounds_move() -> None:
 
 # ---------------------------------------------------------------------- the seed's search model
 def _seed_model() -> TabularPOMDP:
-    search = pytest.importorskip("armsearch.search", reason="the search layer is not written yet")
-    return search.camera_in_action(search.SearchModel.from_scenario(search.default_scenario())).pomdp
+    return camera_in_action(SearchModel.from_scenario(default_scenario())).pomdp
 
 
 def test_seed_search_model_lower_bound_rises_fast_and_the_policy_earns_it() -> None:
@@ -330,10 +333,9 @@ def test_seed_search_model_lower_bound_rises_fast_and_the_policy_earns_it() -> N
 @pytest.mark.slow
 def test_seed_search_model_lower_bound_beats_perseus_in_the_same_time() -> None:
     """Measured on 2 cores after 8 s: SARSOP ~100, Perseus ~59 (30 s: ~106-110 against ~55-60)."""
-    pbvi = pytest.importorskip("armsearch.solvers.pbvi", reason="Perseus is not written yet")
     model = _seed_model()
     ours = SARSOPSolver().solve(model, Budget(time_s=8.0))
-    theirs = pbvi.PerseusSolver().solve(model, Budget(time_s=8.0))
+    theirs = PerseusSolver().solve(model, Budget(time_s=8.0))
     assert ours.lower >= theirs.lower, f"SARSOP {ours.lower:.2f} < Perseus {theirs.lower:.2f} after 8 s"
     assert ours.upper <= theirs.upper + 1e-9  # the sawtooth only improves on the FIB Perseus reports
 
@@ -360,10 +362,9 @@ _HEAVY = {"RockSample_4_4.pomdp", "4x3.95.POMDP", "web-ad.POMDP", "paint.95.POMD
 def _load(name: str) -> TabularPOMDP:
     if not BENCHMARKS.is_dir():
         pytest.skip(f"../shared/benchmarks not present: {BENCHMARKS} holds the classic .pomdp files")
-    cassandra = pytest.importorskip("armsearch.pomdp.cassandra", reason="the .pomdp reader is not written yet")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # 1d.noisy and 4x4.95 are renormalized with a warning
-        return cassandra.read_pomdp(BENCHMARKS / "valid" / name)
+        return read_pomdp(BENCHMARKS / "valid" / name)
 
 
 def _check_against_reference(name: str, lb: float, ub: float, time_s: float, iterations: int | None = None) -> None:

@@ -141,9 +141,13 @@ def _make_planner(name: str, search: SearchModel, policy: ScenarioPolicy | str |
                   budget: Budget | float, formulation: str, progress: SolverProgress | None,
                   options: dict[str, Any]) -> Planner:
     from armsearch.planners import PLANNER_NAMES, make_planner
+    from armsearch.planners.registry import parse_spec
 
-    if name not in PLANNER_NAMES:
+    if name.split("@", 1)[0].strip() not in PLANNER_NAMES:
         raise ArmsearchError(f"unknown planner {name!r}; planners: {', '.join(PLANNER_NAMES)}")
+    if "@" in name:  # rollout@wrong_penalty=10: options typed by the registry entry
+        name, parsed = parse_spec(name)
+        options = {**parsed, **options}
     offline = load_policy(policy, search)
     if offline is None and needs_policy(name):
         offline = solve(search, "sarsop", budget, formulation=formulation, progress=progress)
@@ -153,7 +157,8 @@ def _make_planner(name: str, search: SearchModel, policy: ScenarioPolicy | str |
 def planner(name: str, search: SearchModel, policy: ScenarioPolicy | str | os.PathLike[str] | None = None, *,
             budget: Budget | float = DEFAULT_BUDGET_S, formulation: str = "auto",
             progress: SolverProgress | None = None, **options: Any) -> Planner:
-    """The registry planner ``name`` (:data:`armsearch.planners.PLANNER_NAMES`) for ``search``.
+    """The registry planner ``name`` (:data:`armsearch.planners.PLANNER_NAMES`, or a spec such as
+    ``"rollout@wrong_penalty=10"``) for ``search``; ``armsearch planners`` lists them with their options.
 
     ``policy`` is the offline policy (a ScenarioPolicy or its ``.npz`` file) of the planners that use it
     (``policy``; ``lookahead`` values its leaves with it). When the planner needs one and none is given,

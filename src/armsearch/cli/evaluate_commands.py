@@ -39,7 +39,9 @@ if TYPE_CHECKING:
     from armsearch.search.planning import ScenarioPolicy
     from armsearch.search.structured import SearchModel
 
-DEFAULT_PLANNERS = "policy,lookahead,greedy,raster"
+#: The planners `evaluate` compares when --planners is not given: those that beat greedy (`armsearch planners`), and
+#: greedy, the reference.
+DEFAULT_PLANNERS = "rollout,infogain,greedy"
 #: Seconds to wait for a Dask scheduler to answer, and then for its first worker.
 DASK_CONNECT_TIMEOUT_S = 5.0
 DASK_WORKER_TIMEOUT_S = 10.0
@@ -76,13 +78,14 @@ class EvaluationProgress:
 
 
 def parse_planner_names(text: str) -> list[str]:
-    """Comma-separated registry names, checked against PLANNER_NAMES, in the order given, no repeats."""
+    """Comma-separated registry names (each may carry options, ``rollout@wrong_penalty=10``), checked against
+    PLANNER_NAMES, in the order given, no repeats."""
     from armsearch.planners import PLANNER_NAMES
 
     names = [part.strip() for part in text.split(",") if part.strip()]
     if not names:
         raise ArmsearchError(f"--planners is empty; give a comma-separated list of: {', '.join(PLANNER_NAMES)}")
-    unknown = [n for n in names if n not in PLANNER_NAMES]
+    unknown = [n for n in names if n.split("@", 1)[0].strip() not in PLANNER_NAMES]
     if unknown:
         raise ArmsearchError(f"--planners: unknown planner(s) {', '.join(unknown)}; known planners: "
                              f"{', '.join(PLANNER_NAMES)}")

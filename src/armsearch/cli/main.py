@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from armsearch.cli import (  # noqa: F401  (they register the commands)
     evaluate_commands,
+    planner_commands,
     pomdp_commands,
     robot_commands,
     search_commands,

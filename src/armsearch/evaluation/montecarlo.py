@@ -161,7 +161,7 @@ class PlannerSpec:
 
 @dataclass(frozen=True, eq=False)
 class PolicySpec:
-    """An offline policy (alpha vectors and actions, already solved) for :class:`PolicyPlanner`: the
+    """An offline policy (alpha vectors and actions, already solved) for the registry's ``policy`` planner: the
     worker rebuilds the tabular form of the scenario and wraps the vectors, without solving again."""
 
     name: str
@@ -195,9 +195,9 @@ class PolicySpec:
         return ScenarioPolicy(tabular, vectors, self.solver, self.lower, self.upper, self.seconds)
 
     def build(self, search: SearchModel) -> Planner:
-        from armsearch.planners.policy import PolicyPlanner
+        from armsearch.planners import make_planner
 
-        return PolicyPlanner(self.scenario_policy(search), lookahead=self.lookahead)
+        return make_planner("policy", search, self.scenario_policy(search), lookahead=self.lookahead)
 
     def describe(self) -> dict[str, Any]:
         return {"name": self.name, "kind": "policy", "solver": self.solver, "formulation": self.formulation,

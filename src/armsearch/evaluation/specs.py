@@ -1,10 +1,11 @@
-"""Picklable planner specs for the planner registry (:data:`armsearch.planners.PLANNER_NAMES`).
+"""Picklable planner specs for the planner registry (:data:`armsearch.planners.registry.REGISTRY`).
 
-:func:`planner_spec` turns a registry name (and the offline policy, when there is one) into the spec
+:func:`planner_spec` turns a registry name or a ``name@option=value[@option=value...]`` spec (options typed
+and checked by the registry entry) and the offline policy, when there is one, into the spec
 :func:`armsearch.evaluation.montecarlo.evaluate_planners` sends to its workers:
 
 * ``"policy"``: a :class:`~armsearch.evaluation.montecarlo.PolicySpec` (alpha vectors, rebuilt there);
-* a planner that takes the offline policy (``lookahead``: its leaves valued by the policy) when a
+* a planner that uses the offline policy (``lookahead``: its leaves valued by the policy) when a
   policy is given: a :class:`RegistryPolicySpec`, which rebuilds the policy with the PolicySpec's own
   code and calls ``make_planner(name, search, policy)``;
 * every other name: a :class:`~armsearch.evaluation.montecarlo.PlannerSpec` over
@@ -18,7 +19,8 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from armsearch.evaluation.montecarlo import EvaluationError, PlannerSpec, PlannerSpecLike, PolicySpec, _jsonable
-from armsearch.planners import PLANNER_NAMES, make_planner, needs_offline_policy
+from armsearch.planners import PLANNER_NAMES, REGISTRY, make_planner
+from armsearch.planners.registry import parse_spec
 
 if TYPE_CHECKING:
     from armsearch.planners.base import Planner
@@ -26,12 +28,13 @@ if TYPE_CHECKING:
     from armsearch.search.structured import SearchModel
 
 #: Registry planners that use the offline policy when one is given (without needing it).
-POLICY_AWARE_PLANNERS: frozenset[str] = frozenset({"lookahead"})
+POLICY_AWARE_PLANNERS: frozenset[str] = frozenset(n for n, e in REGISTRY.items() if e.offline_policy == "uses")
 
 
 def uses_offline_policy(name: str) -> bool:
     """Whether the registry planner ``name`` needs or uses the offline policy when there is one."""
-    return needs_offline_policy(name) or name in POLICY_AWARE_PLANNERS
+    entry = REGISTRY.get(name)
+    return entry is not None and entry.uses_policy
 
 
 def registry_planner(search: SearchModel, *, planner: str, **options: Any) -> Planner:
@@ -63,22 +66,26 @@ def planner_spec(name: str, policy: ScenarioPolicy | None = None, *, label: str 
                  **options: Any) -> PlannerSpecLike:
     """The picklable spec of registry planner ``name`` (results labelled ``label``, default ``name``).
 
-    ``policy`` is required by the planners that need it (``needs_offline_policy``), used by those in
-    :data:`POLICY_AWARE_PLANNERS` and ignored by the others. ``options`` go to the planner.
+    ``name`` may carry options, ``rollout@wrong_penalty=10``; ``options`` are added to them. Both are checked
+    against the registry entry's option types (a ConfigurationError names a bad one). ``policy`` is required by
+    the planners that need it, used by those that can use it and ignored by the others.
     """
+    label = name if label is None else label
+    if "@" in name:
+        if name.split("@", 1)[0].strip() not in PLANNER_NAMES:
+            raise EvaluationError(f"unknown planner {name!r}; choose among: {', '.join(PLANNER_NAMES)}")
+        name, parsed = parse_spec(name)
+        options = {**parsed, **options}
     if name not in PLANNER_NAMES:
         raise EvaluationError(f"unknown planner {name!r}; choose among: {', '.join(PLANNER_NAMES)}")
-    label = name if label is None else label
-    if name == "policy":
-        if policy is None:
-            raise EvaluationError("the policy planner needs an offline policy: give --policy or a solver budget")
-        unknown = set(options) - {"lookahead"}
-        if unknown:
-            raise EvaluationError(f"the policy planner takes only the option 'lookahead', got {sorted(unknown)}")
-        return PolicySpec.from_policy(policy, name=label, lookahead=bool(options.get("lookahead", True)))
-    if needs_offline_policy(name) and policy is None:
+    entry = REGISTRY[name]
+    options = entry.check_options(options)
+    if entry.needs_policy and policy is None:
         raise EvaluationError(f"the {name} planner needs an offline policy: give --policy or a solver budget")
-    if policy is not None and uses_offline_policy(name):
+    if name == "policy":
+        default = entry.option("lookahead").default
+        return PolicySpec.from_policy(policy, name=label, lookahead=bool(options.get("lookahead", default)))
+    if policy is not None and entry.uses_policy:
         return RegistryPolicySpec(label, name, PolicySpec.from_policy(policy, name=f"{label}:policy"), options)
     return PlannerSpec(label, registry_planner, {"planner": name, **options})
 

@@ -16,53 +16,22 @@ from __future__ import annotations
 from typing import Any
 
 from armsearch.planners.base import Decision, Planner
-from armsearch.planners.heuristics import PLANNERS as HEURISTICS
-from armsearch.planners.heuristics import make_heuristic_planner
-from armsearch.pomdp.errors import ArmsearchError
+from armsearch.planners.registry import PLANNER_NAMES, REGISTRY, planner_entry
 from armsearch.search.planning import ScenarioPolicy
 from armsearch.search.structured import SearchModel
 
-#: Every planner name, the offline policy first.
-PLANNER_NAMES: tuple[str, ...] = ("policy", "lookahead", "rollout", "infogain", "pomcp", "pouct", *HEURISTICS)
-
 
 def needs_offline_policy(name: str) -> bool:
-    return name == "policy"
+    """Whether the registry planner ``name`` (or a ``name@option=value`` spec) cannot run without the offline
+    policy (False for unknown names)."""
+    entry = REGISTRY.get(name.split("@", 1)[0].strip())
+    return entry is not None and entry.needs_policy
 
 
 def make_planner(name: str, search: SearchModel, policy: ScenarioPolicy | None = None, **options: Any) -> Planner:
-    """The planner called ``name`` for ``search`` (``policy`` needs the solved ``policy``)."""
-    if name == "policy":
-        if policy is None:
-            raise ArmsearchError("the policy planner needs an offline policy: run `armsearch plan` first")
-        from armsearch.planners.policy import PolicyPlanner
-
-        return PolicyPlanner(policy, **options)
-    if name == "lookahead":
-        from armsearch.planners.lookahead import EndLeaf, EndValues, LookaheadPlanner, MaxLeaf, PolicyLeaf
-
-        if policy is not None and "leaf" not in options:  # leaves: the better of stopping and the policy
-            options["leaf"] = MaxLeaf(EndLeaf(EndValues(search)), PolicyLeaf(policy))
-        return LookaheadPlanner(search, **options)
-    if name == "rollout":
-        from armsearch.planners.rollout import RolloutPlanner
-
-        return RolloutPlanner(search, **options)
-    if name == "infogain":
-        from armsearch.planners.infogain import InformationLookaheadPlanner
-
-        return InformationLookaheadPlanner(search, **options)
-    if name == "pomcp":
-        from armsearch.planners.pomcp import PomcpPlanner
-
-        return PomcpPlanner(search, **options)
-    if name == "pouct":  # raises an ArmsearchError naming the install command when pomdp_py is missing
-        from armsearch.planners.pouct import PouctPlanner
-
-        return PouctPlanner(search, **options)
-    if name in HEURISTICS:
-        return make_heuristic_planner(name, search, **options)
-    raise ArmsearchError(f"unknown planner {name!r}; choose one of: {', '.join(PLANNER_NAMES)}")
+    """The planner called ``name`` for ``search`` (``policy`` needs the solved ``policy``); ``options`` are
+    checked against the registry entry's (a ConfigurationError names a bad one)."""
+    return planner_entry(name).build(search, policy, **options)
 
 
-__all__ = ["PLANNER_NAMES", "Decision", "Planner", "make_planner", "needs_offline_policy"]
+__all__ = ["PLANNER_NAMES", "REGISTRY", "Decision", "Planner", "make_planner", "needs_offline_policy"]

@@ -46,54 +46,13 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from armsearch.planners.base import Decision, Planner
+from armsearch.planners.base import Decision, Planner, best_viewpoint, normalized_belief
 from armsearch.pomdp.errors import ArmsearchError, ModelError
-from armsearch.search.folding import FoldedTable, shared
+from armsearch.search.folding import FoldedTable
+from armsearch.search.onestep import InformationGains, per_unit, snapshot_costs
 from armsearch.search.structured import SearchModel
 
-#: Relative tolerance under which two scores count as tied (ties go to the shorter camera travel).
-TIE_TOLERANCE = 1e-9
-
-
 # ---------------------------------------------------------------------------- shared pieces
-
-
-def binary_entropy(p: np.ndarray | float) -> np.ndarray:
-    """h2(p) = -p log2 p - (1 - p) log2 (1 - p) in bits, elementwise, with h2(0) = h2(1) = 0."""
-    p = np.clip(np.asarray(p, dtype=float), 0.0, 1.0)
-    q = 1.0 - p
-    with np.errstate(divide="ignore", invalid="ignore"):
-        out = -np.where(p > 0, p * np.log2(p), 0.0) - np.where(q > 0, q * np.log2(q), 0.0)
-    return out
-
-
-def travel_from(search: SearchModel, pose: int, viewpoints: np.ndarray | None = None) -> np.ndarray:
-    """Camera travel in metres from ``pose`` to each of ``viewpoints`` (default: all), shape (len,)."""
-    positions = search.viewpoints.positions_m
-    if viewpoints is not None:
-        positions = positions[viewpoints]
-    d = positions - search.pose_positions_m[pose + 1]
-    return np.sqrt(np.einsum("ij,ij->i", d, d))
-
-
-def snapshot_costs(search: SearchModel, pose: int, viewpoints: np.ndarray | None = None) -> np.ndarray:
-    """snapshot_cost + motion_cost_per_m * travel (+ time_cost_per_s * interval) from ``pose``, for
-    ``viewpoints`` (default: all)."""
-    n = search.n_viewpoints if viewpoints is None else len(viewpoints)
-    if search.time_cost_per_s > 0:
-        return search.action_costs(pose, viewpoints)
-    if search.motion_cost_per_m == 0:
-        return np.full(n, search.snapshot_cost)
-    return search.snapshot_cost + search.motion_cost_per_m * travel_from(search, pose, viewpoints)
-
-
-def per_unit(search: SearchModel, poses: np.ndarray) -> np.ndarray:
-    """What a score is divided by, per row's pose and viewpoint (R, V): the action's seconds when the
-    scenario gives a ``[timing]`` table, else its cost (snapshot, motion and time costs)."""
-    poses = np.atleast_1d(np.asarray(poses))
-    if search.timing.given:
-        return search.interval_s(poses)
-    return search.action_costs(poses)
 
 
 def in_view(search: SearchModel, viewpoints: np.ndarray | None = None) -> sp.csr_array:
@@ -110,28 +69,6 @@ def in_view(search: SearchModel, viewpoints: np.ndarray | None = None) -> sp.csr
     return meets
 
 
-def _normalized(search: SearchModel, belief: np.ndarray) -> np.ndarray:
-    b = np.asarray(belief, dtype=float)
-    if b.shape != (search.n_hypotheses,):
-        raise ModelError(f"{search.name}: a belief over hypotheses needs {search.n_hypotheses} entries, "
-                         f"got shape {b.shape}")
-    total = b.sum()
-    if not total > 0 or np.any(b < 0) or not np.all(np.isfinite(b)):
-        raise ModelError(f"{search.name}: a belief must be finite, >= 0 and not all zero")
-    return b / total
-
-
-def _best(scores: np.ndarray, search: SearchModel, pose: int, viewpoints: np.ndarray | None = None) -> int:
-    """Position of the highest score; among (near) ties, the shortest travel from ``pose`` to
-    ``viewpoints[position]`` (default: position = viewpoint), then the first."""
-    top = scores.max()
-    tied = np.flatnonzero(scores >= top - TIE_TOLERANCE * max(abs(top), 1e-300))
-    if tied.size == 1:
-        return int(tied[0])
-    ids = tied if viewpoints is None else viewpoints[tied]
-    return int(tied[np.argmin(travel_from(search, pose, ids))])
-
-
 def _levels(search: SearchModel) -> np.ndarray:
     """Zoom levels of the scenario, ascending (the first is the close-up)."""
     return np.array(sorted(z.level for z in search.viewpoints.zooms))
@@ -141,10 +78,14 @@ def _levels(search: SearchModel) -> np.ndarray:
 
 
 class GreedyPlanner:
-    """One-step expected information gain (bits) per unit cost, or per second of the action when the
-    scenario gives ``[timing]``; ends when no snapshot gains ``min_gain_bits``. A zero cost (free
-    snapshot, no motion) is floored at ``min_cost``, so with all costs zero the planner maximizes the
-    gain itself. A drifting object is scored where it will be at each picture."""
+    """One-step expected information gain (bits, :class:`~armsearch.search.onestep.InformationGains`) per
+    unit cost, or per second of the action when the scenario gives ``[timing]``; ends when no snapshot
+    gains ``min_gain_bits``. A drifting object is scored where it will be at each picture. Options:
+
+    * ``min_gain_bits``: the least gain (bits) worth a snapshot; default 1e-6.
+    * ``min_cost``: floor of the unit a gain is divided by, so that with all costs zero the planner
+      maximizes the gain itself; default 1e-9.
+    """
 
     name = "greedy"
 
@@ -154,16 +95,7 @@ class GreedyPlanner:
         self.search = search
         self.min_gain_bits = float(min_gain_bits)
         self.min_cost = float(min_cost)
-        fa = search.detection.false_alarm
-        excess = search.seen_excess.tocsr()
-        self._excess = excess
-        self._h2_false_alarm = float(binary_entropy(fa))
-        self._entropy_excess = sp.csr_array(
-            (binary_entropy(fa + excess.data) - self._h2_false_alarm, excess.indices, excess.indptr),
-            shape=excess.shape)
-        # D and E stacked, (2V, H): one folded product per pose gives both
-        self._folded = shared(search, "seen_and_entropy_excess",
-                              lambda: sp.csr_array(sp.vstack([self._excess, self._entropy_excess], format="csr")))
+        self._gains = InformationGains(search)
 
     def reset(self) -> None:
         """The planner keeps no state between decisions."""
@@ -171,22 +103,12 @@ class GreedyPlanner:
     def information_gain(self, belief: np.ndarray, pose: int = -1) -> np.ndarray:
         """IG(v) in bits for every viewpoint from camera pose ``pose``, shape (V,); the belief is normalized
         first (``pose`` matters only for a drifting object)."""
-        return self.information_gains(_normalized(self.search, belief)[None, :], np.array([pose]))[0]
+        return self.information_gains(normalized_belief(self.search, belief)[None, :], np.array([pose]))[0]
 
     def information_gains(self, beliefs: np.ndarray, poses: np.ndarray | None = None) -> np.ndarray:
         """IG(v) in bits for rows of normalized beliefs (R, H) at camera ``poses`` (R,) (needed for a
         drifting object), shape (R, V): two (folded) products."""
-        if self.search.is_static:
-            excess = np.asarray(self._excess @ beliefs.T).T
-            entropy_excess = np.asarray(self._entropy_excess @ beliefs.T).T
-        else:
-            if poses is None:
-                raise ModelError("information gains of a drifting object need the camera poses")
-            both = self._folded.dot(beliefs, poses)
-            excess, entropy_excess = both[:, : self.search.n_viewpoints], both[:, self.search.n_viewpoints:]
-        p_seen = np.clip(self.search.detection.false_alarm + excess, 0.0, 1.0)
-        conditional = self._h2_false_alarm + entropy_excess
-        return np.maximum(binary_entropy(p_seen) - conditional, 0.0)
+        return self._gains(beliefs, poses)
 
     def scores(self, beliefs: np.ndarray, poses: np.ndarray) -> np.ndarray:
         """Gain per unit (:func:`per_unit`) for rows of normalized beliefs at ``poses``, (R, V); -inf where
@@ -196,10 +118,10 @@ class GreedyPlanner:
                         gain / np.maximum(per_unit(self.search, poses), self.min_cost), -np.inf)
 
     def plan(self, belief: np.ndarray, pose: int) -> Decision:
-        ratio = self.scores(_normalized(self.search, belief)[None, :], np.array([pose]))[0]
+        ratio = self.scores(normalized_belief(self.search, belief)[None, :], np.array([pose]))[0]
         if not np.isfinite(ratio.max()):
             return Decision()
-        return Decision(viewpoint=_best(ratio, self.search, pose))
+        return Decision(viewpoint=best_viewpoint(ratio, self.search, pose))
 
 
 # ---------------------------------------------------------------------------- index rule
@@ -211,10 +133,13 @@ class IndexPlanner:
     p_v q_v is the probability that snapshot v detects the object: sum over placements in view of
     b(h) P(O1 | v, h). For 1x1 views this is exactly P(object covers block) * (detection probability at
     distance 0) -- the classical index; for a larger close-up view it counts each placement at its own
-    distance. c_v is the snapshot cost from the current pose (floored at ``min_cost``). Optimal (least
-    expected cost to detection) when every view is 1x1, there are no false alarms and the costs do not
-    depend on the pose; otherwise a heuristic. Ends when no view detects with probability
-    ``min_detection``.
+    distance. c_v is the snapshot cost from the current pose. Optimal (least expected cost to
+    detection) when every view is 1x1, there are no false alarms and the costs do not depend on the
+    pose; otherwise a heuristic. Options:
+
+    * ``min_detection``: the least detection probability worth a snapshot (none: the search ends);
+      default 1e-12.
+    * ``min_cost``: floor of c_v; default 1e-9.
     """
 
     name = "index"
@@ -238,7 +163,7 @@ class IndexPlanner:
     def detection_probabilities(self, belief: np.ndarray, pose: int = -1) -> np.ndarray:
         """p_v q_v for the close-up viewpoints ``self.viewpoints`` (at the picture's time for a drifting
         object, whose interval depends on the camera ``pose``), shape (len(self.viewpoints),)."""
-        b = _normalized(self.search, belief)
+        b = normalized_belief(self.search, belief)
         return self._detect @ b if self.search.is_static else self._folded.dot(b, np.array([pose]))[0]
 
     def plan(self, belief: np.ndarray, pose: int) -> Decision:
@@ -269,10 +194,12 @@ def boustrophedon_order(search: SearchModel, level: int | None = None) -> np.nda
 class RasterPlanner:
     """A boustrophedon scan of the close-up viewpoints (see :func:`boustrophedon_order`).
 
-    Viewpoints whose view holds less than ``min_mass`` of the belief (P(object in view)) are skipped.
     After a full pass the scan turns round and runs the path backwards (so the camera does not fly
-    back to the start), pass after pass: the snapshot budget or the stop rule ends it, or ``passes``
-    when given. It also ends when no viewpoint holds ``min_mass``.
+    back to the start), pass after pass, until the snapshot budget or the stop rule ends it. Options:
+
+    * ``min_mass``: viewpoints whose view holds less of the belief (P(object in view)) are skipped, and
+      the search ends when none holds it; default 1e-9.
+    * ``passes``: passes after which the scan ends; None: no limit; default None.
     """
 
     name = "raster"
@@ -293,7 +220,7 @@ class RasterPlanner:
         self._cursor = 0  # position in the current pass
 
     def plan(self, belief: np.ndarray, pose: int) -> Decision:
-        mass = self._meets.dot(_normalized(self.search, belief), np.array([pose]))[0]
+        mass = self._meets.dot(normalized_belief(self.search, belief), np.array([pose]))[0]
         if not mass.max() >= self.min_mass:
             return Decision()
         while self.passes is None or self._pass < self.passes:
@@ -333,7 +260,10 @@ class CoarseToFinePlanner:
     when negative looks drain a level's confidence it climbs back. At the chosen level it takes the
     viewpoint with the most mass in view (ties: the shortest camera travel). At the coarsest level it
     chooses among tiles of the table only (:func:`tile_centres` along rows and columns), when that
-    level keeps all of them. Ends when no viewpoint holds ``min_mass``.
+    level keeps all of them. Options:
+
+    * ``confident``: the mass in view at which the search descends a level; default 0.8.
+    * ``min_mass``: the search ends when no viewpoint holds this much of the belief; default 1e-9.
     """
 
     name = "coarse-to-fine"
@@ -375,7 +305,7 @@ class CoarseToFinePlanner:
 
     def mass_in_view(self, belief: np.ndarray, pose: int) -> np.ndarray:
         """P(object in view) at each viewpoint's picture, from camera ``pose``, shape (V,)."""
-        return self._meets.dot(_normalized(self.search, belief), np.array([pose]))[0]
+        return self._meets.dot(normalized_belief(self.search, belief), np.array([pose]))[0]
 
     def plan(self, belief: np.ndarray, pose: int) -> Decision:
         mass = self.mass_in_view(belief, pose)
@@ -385,7 +315,7 @@ class CoarseToFinePlanner:
         candidates = self.tiles if k == 0 else self._members[k]
         if not mass[candidates].max() >= self.min_mass:  # only if a tile could miss some mass
             candidates = np.flatnonzero(mass >= self.min_mass)
-        return Decision(viewpoint=int(candidates[_best(mass[candidates], self.search, pose, candidates)]))
+        return Decision(viewpoint=int(candidates[best_viewpoint(mass[candidates], self.search, pose, candidates)]))
 
 
 # ---------------------------------------------------------------------------- flow sweep
@@ -406,8 +336,12 @@ class FlowSweepPlanner(CoarseToFinePlanner):
     (:func:`tile_centres`), from the downstream end, where a moving object leaves first, upstream
     against the flow (:func:`sweep_order`; a tile the object may drift into later is met again by the
     front coming the other way), over and over; once a view holds the object with probability
-    ``confident`` it descends the zoom levels like :class:`CoarseToFinePlanner`. Tiles holding less
-    than ``min_mass`` are skipped; ends when no viewpoint holds ``min_mass``."""
+    ``confident`` it descends the zoom levels like :class:`CoarseToFinePlanner`. Options:
+
+    * ``confident``: the mass in view at which the search descends a level; default 0.8.
+    * ``min_mass``: tiles holding less of the belief are skipped, and the search ends when no viewpoint
+      holds it; default 1e-9.
+    """
 
     name = "flow-sweep"
 
@@ -427,7 +361,7 @@ class FlowSweepPlanner(CoarseToFinePlanner):
         k = self.level_index(mass)
         if k > 0:
             candidates = self._members[k]
-            return Decision(viewpoint=int(candidates[_best(mass[candidates], self.search, pose, candidates)]))
+            return Decision(viewpoint=int(candidates[best_viewpoint(mass[candidates], self.search, pose, candidates)]))
         n = self.sweep.size
         for step in range(n):
             position = (self._cursor + step) % n
@@ -435,7 +369,7 @@ class FlowSweepPlanner(CoarseToFinePlanner):
                 self._cursor = (position + 1) % n
                 return Decision(viewpoint=int(self.sweep[position]))
         candidates = np.flatnonzero(mass >= self.min_mass)  # only if no tile holds the mass left
-        return Decision(viewpoint=int(candidates[_best(mass[candidates], self.search, pose, candidates)]))
+        return Decision(viewpoint=int(candidates[best_viewpoint(mass[candidates], self.search, pose, candidates)]))
 
 
 # ---------------------------------------------------------------------------- registry

@@ -11,9 +11,7 @@ snapshot v:
 
 The stop rule is what greedy misses: a positive close-up ends the search, and with it all the
 remaining uncertainty, but only a right declaration should earn that; a wrong one (a false alarm)
-forfeits what was known. ``w`` discounts the second step (measured: w = 0.3 on the built-in scenario,
-1000 paired episodes, -0.34 [-0.63, -0.04] snapshots against greedy at success 0.957; at 10 x 10, 400
-episodes, -0.12 [-0.63, +0.38]). With ``w = 0`` it is greedy.
+forfeits what was known. ``w`` discounts the second step; with ``w = 0`` it is greedy.
 
 Per decision: two sparse products for IG, the 2C posteriors of C candidates (dense, C x H), and IG of
 every viewpoint at each of them (two sparse products with C x H columns); ``candidates`` per zoom
@@ -26,9 +24,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from armsearch.planners.base import Decision
-from armsearch.planners.heuristics import GreedyPlanner, _best, _normalized, per_unit, snapshot_costs
+from armsearch.planners.base import Decision, best_viewpoint, normalized_belief
+from armsearch.planners.heuristics import GreedyPlanner
 from armsearch.pomdp.errors import ModelError
+from armsearch.search.onestep import entropies, per_unit, snapshot_costs
 from armsearch.search.structured import SearchModel
 from armsearch.search.values import stop_rule_viewpoints
 
@@ -37,16 +36,16 @@ DEFAULT_WEIGHT = 0.3
 DEFAULT_CANDIDATES = 32
 
 
-def entropies(beliefs: np.ndarray) -> np.ndarray:
-    """H(b) in bits for rows of normalized beliefs, shape (R,)."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        terms = np.where(beliefs > 0, beliefs * np.log2(np.where(beliefs > 0, beliefs, 1.0)), 0.0)
-    return -terms.sum(axis=1)
-
-
 class InformationLookaheadPlanner:
     """The two-step information lookahead of the module docstring; ends when no snapshot gains
-    ``min_gain_bits`` (as greedy does)."""
+    ``min_gain_bits`` (as greedy does). ``InformationLookaheadPlanner(search, **options).plan(belief, pose)``
+    gives the next :class:`Decision`; :meth:`scores` the score of every viewpoint. Options:
+
+    * ``weight``: w, the weight of the second step (0: greedy); default 0.3 (``DEFAULT_WEIGHT``).
+    * ``candidates``: viewpoints per zoom level (by IG) scored two steps ahead; None: every viewpoint;
+      default 32 (``DEFAULT_CANDIDATES``).
+    * ``min_gain_bits``: the least information gain (bits) worth a snapshot; default 1e-6.
+    """
 
     name = "infogain"
 
@@ -82,7 +81,7 @@ class InformationLookaheadPlanner:
     def scores(self, belief: np.ndarray, pose: int) -> np.ndarray:
         """score(v) for every viewpoint (-inf where not a candidate), shape (V,)."""
         search = self.search
-        b = _normalized(search, belief)
+        b = normalized_belief(search, belief)
         gain = self.greedy.information_gains(b[None, :], np.array([pose]))[0]
         candidates = self._candidates(gain)
         out = np.full(search.n_viewpoints, -np.inf)
@@ -115,4 +114,4 @@ class InformationLookaheadPlanner:
         scores = self.scores(belief, pose)
         if not np.isfinite(scores).any():
             return Decision()
-        return Decision(viewpoint=_best(scores, self.search, pose))
+        return Decision(viewpoint=best_viewpoint(scores, self.search, pose))

@@ -1,4 +1,9 @@
-"""The offline point-based policy of a scenario (from ``armsearch plan``) as a :class:`Planner`."""
+"""The offline point-based policy of a scenario (from ``armsearch plan``) as a :class:`Planner`.
+
+The policy solves the tabular form of the search POMDP of Silaghi and Zheng, "POMDPs for Robotic Arm
+Search and Reach to Known Objects" (:mod:`armsearch.search.planning`); the planner acts on its alpha
+vectors.
+"""
 
 from __future__ import annotations
 
@@ -9,8 +14,13 @@ from armsearch.search.planning import ScenarioPolicy
 
 
 class PolicyPlanner:
-    """Acts on the offline value function: greedily on a one-step lookahead (default), or with the
-    action of the maximal alpha vector (``lookahead=False``)."""
+    """Acts on the offline value function of a solved scenario. Options:
+
+    * ``policy``: the :class:`ScenarioPolicy` (``armsearch plan``, :func:`armsearch.search.planning.solve_scenario`);
+      required.
+    * ``lookahead``: act greedily on a one-step lookahead over the value function (True) or take the
+      action of the maximal alpha vector (False); default True.
+    """
 
     name = "policy"
 

@@ -65,6 +65,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from armsearch.errors import ConfigurationError
 from armsearch.planners.base import Decision
 from armsearch.pomdp.errors import ArmsearchError
 from armsearch.pomdp.model import TabularPOMDP
@@ -106,16 +107,22 @@ class PomcpError(ArmsearchError, ValueError):
     """POMCP cannot run as asked (bad budget or options, or a belief it cannot plan from)."""
 
 
+class PomcpOptionError(PomcpError, ConfigurationError):
+    """A bad POMCP / POUCT option (a :class:`PomcpError` and a :class:`~armsearch.errors.ConfigurationError`)."""
+
+
 def check_budget(planner: str, simulations: int | None, time_s: float | None, max_depth: int | None) -> None:
     """A Monte Carlo tree search needs simulations >= 1 or time_s > 0 (or both), and max_depth >= 1."""
     if simulations is None and time_s is None:
-        raise PomcpError(f"{planner} needs a budget: simulations=N, time_s=seconds, or both")
+        raise PomcpOptionError(f"{planner} needs a budget: give simulations=N, time_s=seconds, or both")
     if simulations is not None and simulations < 1:
-        raise PomcpError(f"{planner}: simulations must be at least 1, got {simulations}")
+        raise PomcpOptionError(f"{planner}: simulations must be at least 1, got {simulations}; give simulations=N "
+                               "with N >= 1")
     if time_s is not None and not time_s > 0:
-        raise PomcpError(f"{planner}: time_s must be positive, got {time_s}")
+        raise PomcpOptionError(f"{planner}: time_s must be positive, got {time_s}; give time_s > 0 seconds or None")
     if max_depth is not None and max_depth < 1:
-        raise PomcpError(f"{planner}: max_depth must be at least 1, got {max_depth}")
+        raise PomcpOptionError(f"{planner}: max_depth must be at least 1, got {max_depth}; give max_depth >= 1 or "
+                               "None")
 
 
 # ---------------------------------------------------------------------------- belief-dependent rewards
@@ -316,13 +323,15 @@ class POMCP:
                  seed: int | np.random.Generator | None = 0) -> None:
         check_budget("POMCP", simulations, time_s, max_depth)
         if exploration is not None and not exploration >= 0:
-            raise PomcpError(f"POMCP: exploration must be >= 0, got {exploration}")
+            raise PomcpOptionError(f"POMCP: exploration must be >= 0, got {exploration}; give exploration >= 0 or "
+                                   "None (the reward range)")
         if exact_depth is not None and exact_depth < 0:
-            raise PomcpError(f"POMCP: exact_depth must be >= 0, got {exact_depth}")
+            raise PomcpOptionError(f"POMCP: exact_depth must be >= 0, got {exact_depth}; give exact_depth >= 0 or "
+                                   "None (every node)")
         if rollout_belief not in ("propagate", "frozen"):
-            raise PomcpError(f"POMCP: rollout_belief must be 'propagate' or 'frozen', got {rollout_belief!r}")
+            raise PomcpOptionError(f"POMCP: rollout_belief must be 'propagate' or 'frozen', got {rollout_belief!r}")
         if particles < 1:
-            raise PomcpError(f"POMCP: particles must be at least 1, got {particles}")
+            raise PomcpOptionError(f"POMCP: particles must be at least 1, got {particles}; give particles >= 1")
         self.model = model
         self.simulations = simulations
         self.time_s = time_s
@@ -663,9 +672,21 @@ def reward_range(model: TabularPOMDP) -> float:
 class PomcpPlanner:
     """POMCP from the exact belief at every decision, on the scenario's tabular form (:func:`build_tabular`).
 
-    Options are :class:`POMCP`'s; the defaults (500 simulations, 25 steps deep) take about 0.3 s a
-    decision on the built-in scenario. ``seed`` seeds the generator, :meth:`reseed` replaces it (the
-    Monte Carlo evaluation calls it before each episode; :meth:`reset` keeps it).
+    ``PomcpPlanner(search, **options).plan(belief, pose)`` gives the next :class:`Decision`; ``stats``
+    describes the last search. Options (all but ``formulation`` are :class:`POMCP`'s):
+
+    * ``formulation``: the tabular form (``build_tabular``: camera in state or in action); default ``"auto"``.
+    * ``simulations``: simulations per decision (None: time only); default 500.
+    * ``time_s``: seconds per decision (None: simulations only); default None.
+    * ``max_depth``: steps from the root (None: where gamma^d < 0.01, at most 100); default 25.
+    * ``exploration``: UCB's c (None: the range of one-step rewards); default None.
+    * ``rollout_policy``: ``(state, rng) -> action`` (None: uniform random); default None.
+    * ``exact_depth``: nodes at this depth or less carry exact beliefs (None: every node); default 1.
+    * ``rollout_belief``: ``"propagate"`` (push the rollout's particles) or ``"frozen"``; default
+      ``"propagate"``.
+    * ``particles``: most particles of a bag or a rollout; default 128.
+    * ``seed``: seed of the generator (:meth:`reseed` replaces it: the Monte Carlo evaluation calls it
+      before each episode; :meth:`reset` keeps it); default 0.
     """
 
     name = "pomcp"
@@ -707,5 +728,5 @@ def decision_of_action(viewpoint_of_action: np.ndarray, declaration_of_action: n
     return Decision(declaration=int(declaration_of_action[action]) if declares else None)
 
 
-__all__ = ["POMCP", "BeliefRewards", "ParticleBag", "PomcpError", "PomcpPlanner", "PomcpStats",
+__all__ = ["POMCP", "BeliefRewards", "ParticleBag", "PomcpError", "PomcpOptionError", "PomcpPlanner", "PomcpStats",
            "decision_of_action", "default_max_depth", "reward_range"]

@@ -82,31 +82,35 @@ def pomdp_py_available() -> bool:
 def _classes() -> dict[str, type]:
     """pomdp_py subclasses, built once pomdp_py is imported."""
     pomdp_py = import_pomdp_py()
+    return {"State": _indexed(pomdp_py.State, "State"), "Action": _indexed(pomdp_py.Action, "Action"),
+            "Observation": _indexed(pomdp_py.Observation, "Observation"), **_model_classes(pomdp_py),
+            **_agent_classes(pomdp_py)}
 
-    def indexed(base: type, kind: str) -> type:
-        """A pomdp_py State/Action/Observation known by its index into our tabular model."""
 
-        class Indexed(base):  # type: ignore[misc, valid-type]
-            def __init__(self, index: int, name: str, base: int | None = None) -> None:
-                self.index = index
-                self.name = name
-                self.base = base  # actions: the tabular action
+def _indexed(base: type, kind: str) -> type:
+    """A pomdp_py State/Action/Observation known by its index into our tabular model."""
 
-            def __hash__(self) -> int:
-                return self.index
+    class Indexed(base):  # type: ignore[misc, valid-type]
+        def __init__(self, index: int, name: str, base: int | None = None) -> None:
+            self.index = index
+            self.name = name
+            self.base = base  # actions: the tabular action
 
-            def __eq__(self, other: object) -> bool:
-                return type(other) is type(self) and other.index == self.index  # type: ignore[attr-defined]
+        def __hash__(self) -> int:
+            return self.index
 
-            def __repr__(self) -> str:
-                return f"{kind}({self.name})"
+        def __eq__(self, other: object) -> bool:
+            return type(other) is type(self) and other.index == self.index  # type: ignore[attr-defined]
 
-        Indexed.__name__ = Indexed.__qualname__ = f"Indexed{kind}"
-        return Indexed
+        def __repr__(self) -> str:
+            return f"{kind}({self.name})"
 
-    IndexedState = indexed(pomdp_py.State, "State")
-    IndexedAction = indexed(pomdp_py.Action, "Action")
-    IndexedObservation = indexed(pomdp_py.Observation, "Observation")
+    Indexed.__name__ = Indexed.__qualname__ = f"Indexed{kind}"
+    return Indexed
+
+
+def _model_classes(pomdp_py: Any) -> dict[str, type]:
+    """pomdp_py's transition, observation and reward models, each asking a :class:`PouctModel`."""
 
     class Transitions(pomdp_py.TransitionModel):
         def __init__(self, adapter: PouctModel) -> None:
@@ -141,6 +145,12 @@ def _classes() -> dict[str, type]:
         def sample(self, state: Any, action: Any, next_state: Any) -> float:
             return self.adapter.reward(state.index, action.index, next_state.index)
 
+    return {"Transitions": Transitions, "Observations": Observations, "Rewards": Rewards}
+
+
+def _agent_classes(pomdp_py: Any) -> dict[str, type]:
+    """pomdp_py's rollout policy (uniform) and root belief (a Histogram), both drawing from a :class:`PouctModel`."""
+
     class UniformRollout(pomdp_py.RolloutPolicy):
         def __init__(self, adapter: PouctModel) -> None:
             self.adapter = adapter
@@ -168,9 +178,7 @@ def _classes() -> dict[str, type]:
             u = self.adapter.uniform() * self.cumulative[-1]
             return self.support[min(bisect.bisect_right(self.cumulative, u), len(self.support) - 1)]
 
-    return {"State": IndexedState, "Action": IndexedAction, "Observation": IndexedObservation,
-            "Transitions": Transitions, "Observations": Observations, "Rewards": Rewards,
-            "Rollout": UniformRollout, "Belief": ExactBelief}
+    return {"Rollout": UniformRollout, "Belief": ExactBelief}
 
 
 @dataclass(frozen=True)

@@ -29,18 +29,12 @@ wrong declarations, the Lagrange multiplier of the success constraint. Two estim
 * ``estimator="sampled"``: M scenarios (h_m ~ b by systematic sampling, one uniform per step) common
   to every candidate, simulated for all rows at once; a candidate replaces the base policy's choice
   only when better by ``margin`` paired standard errors, a guard against the winner's curse of an
-  argmin over noisy estimates (measured on 100 paired 10 x 10 episodes, the plain argmin took 2.2
-  more snapshots than greedy).
+  argmin over noisy estimates.
 
 The base policy is :class:`~armsearch.planners.heuristics.GreedyPlanner` (expected information gain per
 unit cost).
 
-The price trades snapshots for success. Measured (seed 0, 1000 paired episodes, tree estimator;
-differences against greedy with the luck removed, success by the declarations' probabilities, see
-:mod:`armsearch.evaluation.controlvariates`): on the built-in scenario, price 30 (the scenario's):
--0.28 [-0.31, -0.24] snapshots at a success of 0.971 (greedy 0.965); price 10: -0.45 [-0.48, -0.42]
-at 0.963; about 30 ms per decision. At 10 x 10, price 30: +0.10 [+0.06, +0.13] at 0.971; price 10:
--0.11 [-0.14, -0.08] at 0.960 (greedy 0.962); 100 ms per decision.
+The price trades snapshots for success (the benchmark numbers are in README.md).
 """
 
 from __future__ import annotations
@@ -49,10 +43,10 @@ from typing import Literal
 
 import numpy as np
 
-from armsearch.planners.base import Decision
-from armsearch.planners.heuristics import TIE_TOLERANCE, GreedyPlanner
-from armsearch.planners.infogain import entropies
+from armsearch.planners.base import TIE_TOLERANCE, Decision
+from armsearch.planners.heuristics import GreedyPlanner
 from armsearch.pomdp.errors import ModelError
+from armsearch.search.onestep import entropies
 from armsearch.search.structured import HOME, SearchModel
 from armsearch.search.values import final_rewards
 
@@ -107,18 +101,30 @@ def stratified_truths(belief: np.ndarray, m: int, rng: np.random.Generator) -> n
 class RolloutPlanner:
     """The rollout algorithm over the greedy base policy (see the module docstring).
 
-    ``candidates``: viewpoints per zoom level (by the greedy score) tried besides greedy's own choice;
-    ``estimator``: ``"tree"`` (the base policy's observation tree, pruned at ``min_weight`` and
-    ``max_nodes`` per depth, pruned branches charged ``leaf_per_bit`` snapshots per bit; the defaults of
-    ``candidates``, ``min_weight`` and ``max_nodes`` are the ``DEFAULT_*`` values for a static object and
-    the ``DRIFT_*`` ones for a drifting one) or
-    ``"sampled"`` (``rollouts`` scenarios per candidate, ``margin`` paired standard errors to leave
-    the base policy's choice, None: plain argmin); ``horizon``: snapshots looked ahead (default: the
-    scenario's ``max_snapshots``; the tree also stops at the budget left in the episode);
-    ``wrong_penalty``: cost of a wrong declaration, in snapshot-cost units (default: what the scenario's
-    rewards say a wrong declaration loses against a right one, ``reward.correct - reward.wrong``, over
-    the snapshot cost; 0 for the sampled estimator, as measured before). Deterministic given
-    ``seed``; ``reseed`` sets the generator (the evaluation's common random numbers).
+    ``RolloutPlanner(search, **options).plan(belief, pose)`` gives the next :class:`Decision`;
+    ``last_costs`` holds the estimated cost of each candidate of the latest decision. Options:
+
+    * ``candidates``: viewpoints per zoom level (by the greedy score) tried besides greedy's own choice;
+      default 3 (``DEFAULT_CANDIDATES``), 1 for a drifting object (``DRIFT_CANDIDATES``).
+    * ``estimator``: ``"tree"`` (the base policy's observation tree) or ``"sampled"`` (Monte Carlo
+      scenarios); default ``"tree"``.
+    * ``rollouts``: scenarios per candidate (sampled estimator); default 48 (``DEFAULT_ROLLOUTS``).
+    * ``horizon``: snapshots looked ahead (the tree also stops at the budget left in the episode);
+      default the scenario's ``max_snapshots`` (``DEFAULT_HORIZON`` = 40 without a scenario).
+    * ``margin``: paired standard errors by which a candidate must beat the base policy's choice
+      (sampled estimator); None: plain argmin; default 2 (``DEFAULT_MARGIN``).
+    * ``wrong_penalty``: cost of a wrong declaration, in snapshot-cost units; default what the
+      scenario's rewards say a wrong declaration loses against a right one (``reward.correct -
+      reward.wrong`` over the snapshot cost, :func:`scenario_wrong_penalty`) for the tree estimator, 0
+      for the sampled one.
+    * ``min_weight``: smallest branch probability the tree expands; default 1e-3 (``DEFAULT_MIN_WEIGHT``),
+      3e-2 for a drifting object (``DRIFT_MIN_WEIGHT``).
+    * ``max_nodes``: most tree nodes per depth; default 4096 (``DEFAULT_MAX_NODES``), 128 for a
+      drifting object (``DRIFT_MAX_NODES``).
+    * ``leaf_per_bit``: snapshots per bit of entropy charged to a pruned branch; default 1.5
+      (``DEFAULT_LEAF_PER_BIT``).
+    * ``seed``: seed of the generator (:meth:`reseed` replaces it: the evaluation's common random
+      numbers); default 0. The planner is deterministic given the seed.
     """
 
     name = "rollout"

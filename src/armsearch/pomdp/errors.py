@@ -6,13 +6,15 @@ cause; none of them is ever "corrected" silently.
 
 from __future__ import annotations
 
-
-class ArmsearchError(Exception):
-    """Base class of every error armsearch reports to a user (the CLI prints these without a traceback)."""
+from armsearch.errors import ArmsearchError, ConfigurationError
 
 
 class ModelError(ArmsearchError, ValueError):
     """A POMDP model is inconsistent: bad shapes, probabilities, names."""
+
+
+class PlannerOptionError(ConfigurationError, ModelError):
+    """A bad planner option where a ModelError was raised before: both ``except`` clauses still catch it."""
 
 
 class ImpossibleObservation(ArmsearchError, ValueError):  # noqa: N818 (the name users look for)
@@ -45,3 +47,7 @@ class FormatError(ArmsearchError, ValueError):
         elif line is not None:
             where = f"line {line}: "
         super().__init__(where + message)
+
+
+__all__ = ["ArmsearchError", "ConfigurationError", "FormatError", "ImpossibleObservation", "ModelError",
+           "PlannerOptionError"]

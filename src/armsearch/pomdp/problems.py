@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -76,71 +77,21 @@ def rock_sample(n: int = 4, k: int = 4, discount: float = 0.95, seed: int | None
     drawn at distinct cells with ``numpy.random.default_rng(seed)``, ``seed=None`` meaning seed 0
     so that the model is reproducible.
     """
-    if n < 1 or k < 0:
-        raise ModelError(f"RockSample needs n >= 1 and k >= 0, got n={n}, k={k}")
-    if half_efficiency_distance <= 0:
-        raise ModelError(f"half_efficiency_distance must be positive, got {half_efficiency_distance}")
-    if illegal_actions not in ("terminate", "no-op"):
-        raise ModelError(f"illegal_actions must be 'terminate' or 'no-op', got {illegal_actions!r}")
+    _check_rock_sample_options(n, k, half_efficiency_distance, illegal_actions)
     rocks = _rock_layout(n, k, seed, rock_positions)
-
-    n_config = 2**k
-    n_states = n * n * n_config + 1
-    terminal = n_states - 1
-    grid = np.arange(n_states - 1)
-    cell, bits = np.divmod(grid, n_config)
-    x, y = np.divmod(cell, n)
-    # good[s, i]: rock i is good in state s (rock 0 is the most significant bit).
-    good = ((bits[:, None] >> (k - 1 - np.arange(k))[None, :]) & 1).astype(bool)
-
+    grid = _RockGrid.of(n, k)
     actions = [name for name, _, _ in _MOVES] + [f"check_{i}" for i in range(k)] + ["sample"]
     observations = ("good", "bad", "none") if none_observation else ("good", "bad")
     quiet = 2 if none_observation else 0
-    n_actions = len(actions)
+    n_actions, n_states = len(actions), grid.n_states
     successor = np.empty((n_actions, n_states), dtype=np.int64)
     rewards = np.zeros((n_actions, n_states))
     obs = np.zeros((n_actions, n_states, len(observations)))
-    successor[:, terminal] = terminal
-    penalty = -100.0
+    successor[:, grid.terminal] = grid.terminal
 
-    for a, (_, dx, dy) in enumerate(_MOVES):
-        nx, ny = x + dx, y + dy
-        inside = (nx >= 0) & (nx < n) & (ny >= 0) & (ny < n)
-        successor[a, :-1] = np.where(inside, (np.clip(nx, 0, n - 1) * n + np.clip(ny, 0, n - 1)) * n_config
-                                     + bits, terminal)
-        exits = ~inside & (dx == 1)
-        rewards[a, :-1][exits] = 10.0
-        illegal = ~inside & ~exits
-        if illegal_actions == "terminate":
-            rewards[a, :-1][illegal] = penalty
-        else:
-            successor[a, :-1][illegal] = grid[illegal]
-
-    rock_x = np.array([p[0] for p in rocks], dtype=float)
-    rock_y = np.array([p[1] for p in rocks], dtype=float)
-    for i in range(k):
-        a = len(_MOVES) + i
-        successor[a, :-1] = grid
-        distance = np.hypot(x - rock_x[i], y - rock_y[i])
-        accuracy = 0.5 * (1.0 + 2.0 ** (-distance / half_efficiency_distance))
-        obs[a, :-1, 0] = np.where(good[:, i], accuracy, 1.0 - accuracy)
-        obs[a, :-1, 1] = 1.0 - obs[a, :-1, 0]
-        obs[a, -1, quiet] = 1.0
-
-    sample = n_actions - 1
-    rock_here = np.full(n_states - 1, -1)
-    for i, (rx, ry) in enumerate(rocks):
-        rock_here[(x == rx) & (y == ry)] = i
-    has_rock = rock_here >= 0
-    here_good = np.zeros(n_states - 1, dtype=bool)
-    here_good[has_rock] = good[has_rock, rock_here[has_rock]]
-    cleared = bits.copy()
-    cleared[here_good] &= ~(1 << (k - 1 - rock_here[here_good]))
-    successor[sample, :-1] = np.where(has_rock, cell * n_config + cleared,
-                                      terminal if illegal_actions == "terminate" else grid)
-    rewards[sample, :-1] = np.where(has_rock, np.where(here_good, 10.0, -10.0),
-                                    penalty if illegal_actions == "terminate" else -10.0)
-
+    _rock_moves(grid, illegal_actions, successor, rewards)
+    _rock_checks(grid, rocks, half_efficiency_distance, quiet, successor, obs)
+    _rock_sampling(grid, rocks, illegal_actions, successor, rewards)
     for a in range(n_actions):
         if not actions[a].startswith("check_"):
             obs[a, :, quiet] = 1.0
@@ -148,14 +99,116 @@ def rock_sample(n: int = 4, k: int = 4, discount: float = 0.95, seed: int | None
                                 shape=(n_states, n_states)) for a in range(n_actions)]
     start = np.zeros(n_states)
     start_cell = n // 2  # (x, y) = (0, n // 2)
-    start[start_cell * n_config:(start_cell + 1) * n_config] = 1.0 / n_config
-    letters = np.where(good, "G", "B")
-    names = [f"x{xi}_y{yi}_{''.join(row)}" for xi, yi, row in zip(x, y, letters, strict=True)]
-    names.append("terminal")
+    start[start_cell * grid.n_config:(start_cell + 1) * grid.n_config] = 1.0 / grid.n_config
     is_terminal = np.zeros(n_states, dtype=bool)
-    is_terminal[terminal] = True
-    return TabularPOMDP.from_arrays(names, actions, observations, transitions, obs, rewards, discount, start,
+    is_terminal[grid.terminal] = True
+    return TabularPOMDP.from_arrays(grid.names(), actions, observations, transitions, obs, rewards, discount, start,
                                     terminal=is_terminal, name=_rock_sample_name(n, k, seed, rock_positions))
+
+
+#: The reward of an illegal move or sample under ``illegal_actions="terminate"``.
+_ROCK_PENALTY = -100.0
+
+
+def _check_rock_sample_options(n: int, k: int, half_efficiency_distance: float, illegal_actions: str) -> None:
+    if n < 1 or k < 0:
+        raise ModelError(f"RockSample needs n >= 1 and k >= 0, got n={n}, k={k}")
+    if half_efficiency_distance <= 0:
+        raise ModelError(f"half_efficiency_distance must be positive, got {half_efficiency_distance}")
+    if illegal_actions not in ("terminate", "no-op"):
+        raise ModelError(f"illegal_actions must be 'terminate' or 'no-op', got {illegal_actions!r}")
+
+
+@dataclass(frozen=True)
+class _RockGrid:
+    """RockSample's non-terminal states in zmdp's order: ``_RockGrid.of(n, k)``; arrays indexed by state."""
+
+    n: int
+    k: int
+    grid: np.ndarray  # the non-terminal states 0 .. S - 2
+    cell: np.ndarray  # x * n + y
+    bits: np.ndarray  # rock configuration, rock 0 the most significant bit
+    x: np.ndarray
+    y: np.ndarray
+    good: np.ndarray  # good[s, i]: rock i is good in state s
+
+    @classmethod
+    def of(cls, n: int, k: int) -> _RockGrid:
+        grid = np.arange(n * n * 2**k)
+        cell, bits = np.divmod(grid, 2**k)
+        x, y = np.divmod(cell, n)
+        good = ((bits[:, None] >> (k - 1 - np.arange(k))[None, :]) & 1).astype(bool)
+        return cls(n, k, grid, cell, bits, x, y, good)
+
+    @property
+    def n_config(self) -> int:
+        return 2**self.k
+
+    @property
+    def n_states(self) -> int:
+        """All states, ``terminal`` included."""
+        return self.grid.size + 1
+
+    @property
+    def terminal(self) -> int:
+        return self.n_states - 1
+
+    def names(self) -> list[str]:
+        """``x{x}_y{y}_{rocks}`` per state, then ``terminal``."""
+        letters = np.where(self.good, "G", "B")
+        names = [f"x{xi}_y{yi}_{''.join(row)}" for xi, yi, row in zip(self.x, self.y, letters, strict=True)]
+        names.append("terminal")
+        return names
+
+
+def _rock_moves(grid: _RockGrid, illegal_actions: str, successor: np.ndarray, rewards: np.ndarray) -> None:
+    """Moves: east off the grid exits (+10); other moves off it are illegal."""
+    n = grid.n
+    for a, (_, dx, dy) in enumerate(_MOVES):
+        nx, ny = grid.x + dx, grid.y + dy
+        inside = (nx >= 0) & (nx < n) & (ny >= 0) & (ny < n)
+        successor[a, :-1] = np.where(inside, (np.clip(nx, 0, n - 1) * n + np.clip(ny, 0, n - 1)) * grid.n_config
+                                     + grid.bits, grid.terminal)
+        exits = ~inside & (dx == 1)
+        rewards[a, :-1][exits] = 10.0
+        illegal = ~inside & ~exits
+        if illegal_actions == "terminate":
+            rewards[a, :-1][illegal] = _ROCK_PENALTY
+        else:
+            successor[a, :-1][illegal] = grid.grid[illegal]
+
+
+def _rock_checks(grid: _RockGrid, rocks: Sequence[tuple[int, int]], half_efficiency_distance: float, quiet: int,
+                 successor: np.ndarray, obs: np.ndarray) -> None:
+    """``check_i``: stay, and read rock i right with accuracy 0.5 (1 + 2^(-d / d0))."""
+    rock_x = np.array([p[0] for p in rocks], dtype=float)
+    rock_y = np.array([p[1] for p in rocks], dtype=float)
+    for i in range(grid.k):
+        a = len(_MOVES) + i
+        successor[a, :-1] = grid.grid
+        distance = np.hypot(grid.x - rock_x[i], grid.y - rock_y[i])
+        accuracy = 0.5 * (1.0 + 2.0 ** (-distance / half_efficiency_distance))
+        obs[a, :-1, 0] = np.where(grid.good[:, i], accuracy, 1.0 - accuracy)
+        obs[a, :-1, 1] = 1.0 - obs[a, :-1, 0]
+        obs[a, -1, quiet] = 1.0
+
+
+def _rock_sampling(grid: _RockGrid, rocks: Sequence[tuple[int, int]], illegal_actions: str, successor: np.ndarray,
+                   rewards: np.ndarray) -> None:
+    """``sample`` (the last action): +10 and the rock turns bad if good, -10 if bad; illegal off a rock."""
+    sample = successor.shape[0] - 1
+    rock_here = np.full(grid.grid.size, -1)
+    for i, (rx, ry) in enumerate(rocks):
+        rock_here[(grid.x == rx) & (grid.y == ry)] = i
+    has_rock = rock_here >= 0
+    here_good = np.zeros(grid.grid.size, dtype=bool)
+    here_good[has_rock] = grid.good[has_rock, rock_here[has_rock]]
+    cleared = grid.bits.copy()
+    cleared[here_good] &= ~(1 << (grid.k - 1 - rock_here[here_good]))
+    successor[sample, :-1] = np.where(has_rock, grid.cell * grid.n_config + cleared,
+                                      grid.terminal if illegal_actions == "terminate" else grid.grid)
+    rewards[sample, :-1] = np.where(has_rock, np.where(here_good, 10.0, -10.0),
+                                    _ROCK_PENALTY if illegal_actions == "terminate" else -10.0)
 
 
 def _rock_sample_name(n: int, k: int, seed: int | None, rock_positions: object) -> str:
@@ -225,6 +278,35 @@ def grid_navigation(rows: int = 3, cols: int = 4, discount: float = 0.95, *,
         raise ModelError(f"move_accuracy must lie in [0, 1], got {move_accuracy}")
     if not 0.0 <= observation_noise <= 1.0:
         raise ModelError(f"observation_noise must lie in [0, 1], got {observation_noise}")
+    blocked, exit_rewards, free = _grid_layout(rows, cols, obstacles, exits)
+    index = {cell: i for i, cell in enumerate(free)}
+    n_states = len(free)
+    is_exit = np.array([cell in exit_rewards for cell in free])
+    start = np.where(is_exit, 0.0, 1.0)
+    start /= start.sum()
+    transitions = _grid_transitions(free, index, is_exit, start, move_accuracy)
+    default_layout = (rows, cols, blocked, exit_rewards) == (3, 4, {(1, 1)}, {(0, 3): 1.0, (1, 3): -1.0})
+    if cassandra_quirk and not default_layout:
+        raise ModelError("cassandra_quirk reproduces 4x3.95.POMDP: it needs the default 3 x 4 layout")
+    if default_layout if cassandra_quirk is None else cassandra_quirk:
+        side = (1.0 - move_accuracy) / 2.0
+        east, here, west_of = 2, index[(2, 2)], index[(2, 1)]
+        transitions[east, here, here] -= side
+        transitions[east, here, west_of] += side
+    observations = (*_WALL_READINGS, "good", "bad")
+    obs = _grid_observations(free, index, exit_rewards, observation_noise, len(observations))
+    rewards = np.array([exit_rewards.get(cell, step_reward) for cell in free])
+    return TabularPOMDP.from_arrays(
+        [f"r{r}_c{c}" for r, c in free], [name for name, _, _ in _GRID_MOVES], observations, transitions,
+        np.broadcast_to(obs, (len(_GRID_MOVES), *obs.shape)).copy(),
+        np.broadcast_to(rewards, (len(_GRID_MOVES), n_states)).copy(), discount, start,
+        name=f"grid_navigation_{rows}x{cols}")
+
+
+def _grid_layout(rows: int, cols: int, obstacles: Sequence[tuple[int, int]],
+                 exits: Mapping[tuple[int, int], float] | None
+                 ) -> tuple[set[tuple[int, int]], dict[tuple[int, int], float], list[tuple[int, int]]]:
+    """The checked layout: blocked cells, exit rewards, and the free cells in row-major order."""
     blocked = {(int(r), int(c)) for r, c in obstacles}
     exit_rewards = {(0, cols - 1): 1.0, (1, cols - 1): -1.0} if exits is None else dict(exits)
     for what, cells in (("obstacle", blocked), ("exit", exit_rewards)):
@@ -236,16 +318,19 @@ def grid_navigation(rows: int = 3, cols: int = 4, discount: float = 0.95, *,
     free = [(r, c) for r in range(rows) for c in range(cols) if (r, c) not in blocked]
     if len(free) == len(exit_rewards):
         raise ModelError("grid_navigation: every free cell is an exit; the restart distribution would be empty")
-    index = {cell: i for i, cell in enumerate(free)}
+    return blocked, exit_rewards, free
+
+
+def _moved(index: dict[tuple[int, int], int], cell: tuple[int, int], dr: int, dc: int) -> int:
+    """The state after stepping (dr, dc) from ``cell``: the same one when the target is blocked or off the grid."""
+    target = (cell[0] + dr, cell[1] + dc)
+    return index.get(target, index[cell])
+
+
+def _grid_transitions(free: list[tuple[int, int]], index: dict[tuple[int, int], int], is_exit: np.ndarray,
+                      start: np.ndarray, move_accuracy: float) -> np.ndarray:
+    """T (A, S, S): the intended move with ``move_accuracy``, each side with half the rest; exits restart."""
     n_states = len(free)
-    is_exit = np.array([cell in exit_rewards for cell in free])
-    start = np.where(is_exit, 0.0, 1.0)
-    start /= start.sum()
-
-    def moved(cell: tuple[int, int], dr: int, dc: int) -> int:
-        target = (cell[0] + dr, cell[1] + dc)
-        return index.get(target, index[cell])
-
     side = (1.0 - move_accuracy) / 2.0
     transitions = np.zeros((len(_GRID_MOVES), n_states, n_states))
     for a, (_, dr, dc) in enumerate(_GRID_MOVES):
@@ -253,32 +338,24 @@ def grid_navigation(rows: int = 3, cols: int = 4, discount: float = 0.95, *,
             if is_exit[s]:
                 transitions[a, s] = start
                 continue
-            transitions[a, s, moved(cell, dr, dc)] += move_accuracy
-            transitions[a, s, moved(cell, dc, dr)] += side
-            transitions[a, s, moved(cell, -dc, -dr)] += side
+            transitions[a, s, _moved(index, cell, dr, dc)] += move_accuracy
+            transitions[a, s, _moved(index, cell, dc, dr)] += side
+            transitions[a, s, _moved(index, cell, -dc, -dr)] += side
+    return transitions
 
-    default_layout = (rows, cols, blocked, exit_rewards) == (3, 4, {(1, 1)}, {(0, 3): 1.0, (1, 3): -1.0})
-    if cassandra_quirk and not default_layout:
-        raise ModelError("cassandra_quirk reproduces 4x3.95.POMDP: it needs the default 3 x 4 layout")
-    if default_layout if cassandra_quirk is None else cassandra_quirk:
-        east, here, west_of = 2, index[(2, 2)], index[(2, 1)]
-        transitions[east, here, here] -= side
-        transitions[east, here, west_of] += side
 
-    observations = (*_WALL_READINGS, "good", "bad")
-    obs = np.zeros((n_states, len(observations)))
+def _grid_observations(free: list[tuple[int, int]], index: dict[tuple[int, int], int],
+                       exit_rewards: Mapping[tuple[int, int], float], observation_noise: float,
+                       n_observations: int) -> np.ndarray:
+    """O (S, Z), the same for every action: ``good``/``bad`` in exits, else the (noisy) wall reading."""
+    obs = np.zeros((len(free), n_observations))
     for s, cell in enumerate(free):
-        if is_exit[s]:
+        if cell in exit_rewards:
             obs[s, 4 if exit_rewards[cell] > 0 else 5] = 1.0
             continue
-        wall_west = moved(cell, 0, -1) == s
-        wall_east = moved(cell, 0, 1) == s
+        wall_west = _moved(index, cell, 0, -1) == s
+        wall_east = _moved(index, cell, 0, 1) == s
         reading = {(True, False): 0, (False, True): 1, (False, False): 2, (True, True): 3}[(wall_west, wall_east)]
         obs[s, :4] = observation_noise / 3.0
         obs[s, reading] = 1.0 - observation_noise
-    rewards = np.array([exit_rewards.get(cell, step_reward) for cell in free])
-    return TabularPOMDP.from_arrays(
-        [f"r{r}_c{c}" for r, c in free], [name for name, _, _ in _GRID_MOVES], observations, transitions,
-        np.broadcast_to(obs, (len(_GRID_MOVES), *obs.shape)).copy(),
-        np.broadcast_to(rewards, (len(_GRID_MOVES), n_states)).copy(), discount, start,
-        name=f"grid_navigation_{rows}x{cols}")
+    return obs

@@ -25,7 +25,8 @@ import numpy as np
 
 from armsearch.pomdp.errors import FormatError, ModelError
 from armsearch.pomdp.policy import AlphaVectorPolicy
-from armsearch.pomdp.pomdpx import StateFactors, parse_xml_lines
+from armsearch.pomdp.pomdpx_factors import StateFactors
+from armsearch.pomdp.xmlsource import parse_xml_lines
 
 _HEADER = ('<?xml version="1.0" encoding="ISO-8859-1"?>\n'
            '<Policy version="0.1" type="value" model={model} '

@@ -32,7 +32,7 @@ import pybullet as p
 from armsearch.robot.interfaces import ArmFault, CameraPose, ReachResult, UnreachablePose
 
 if TYPE_CHECKING:
-    from armsearch.robot.world import PybulletWorld
+    from armsearch.robot.worldview import WorldView
 
 #: Lowest point of the closed Panda fingers below the ``panda_hand`` origin (collision AABB), metres.
 FINGERTIP_BELOW_HAND_M = 0.1165
@@ -72,7 +72,7 @@ class PandaArm:
     joint-space time (:attr:`last_move_s`), and pushing by position control (:meth:`intercept`).
     Implements :class:`armsearch.robot.interfaces.Arm`."""
 
-    def __init__(self, world: PybulletWorld) -> None:
+    def __init__(self, world: WorldView) -> None:
         self._world = world
         self._cid = world.client
         self.body = p.loadURDF("franka_panda/panda.urdf", [0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0],

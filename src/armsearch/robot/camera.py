@@ -24,7 +24,7 @@ from armsearch.robot.arm import fmt_m
 from armsearch.robot.interfaces import CameraFault, CameraImage, CameraPose, Intrinsics
 
 if TYPE_CHECKING:
-    from armsearch.robot.world import PybulletWorld
+    from armsearch.robot.worldview import WorldView
 
 
 class EyeInHandCamera:
@@ -33,7 +33,7 @@ class EyeInHandCamera:
     :meth:`PybulletWorld.set_zoom`; initially viewpoint 0's); ``last_segmentation`` keeps the physics body
     id under every pixel of the last picture (ground truth for tests and calibration; -1 = background)."""
 
-    def __init__(self, world: PybulletWorld, intrinsics: Intrinsics) -> None:
+    def __init__(self, world: WorldView, intrinsics: Intrinsics) -> None:
         self._world = world
         self.intrinsics = intrinsics
         self.last_segmentation: np.ndarray | None = None
@@ -76,7 +76,7 @@ class SceneCamera:
     """A fixed third-person camera beside the table, looking at the arm and the lattice: ``render()`` gives
     an RGB picture (height, width, 3) of the physics client as it is now (the arm included)."""
 
-    def __init__(self, world: PybulletWorld, width: int = 200, height: int = 150, fov_deg: float = 50.0) -> None:
+    def __init__(self, world: WorldView, width: int = 200, height: int = 150, fov_deg: float = 50.0) -> None:
         self._world = world
         self.width, self.height = int(width), int(height)
         frame = world.frame

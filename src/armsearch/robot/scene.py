@@ -26,15 +26,16 @@ drifting object rides a conveyor. :class:`KnownObject` tells the detector what t
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, ClassVar, Literal, NamedTuple
+from typing import TYPE_CHECKING, ClassVar, Literal, NamedTuple, Protocol
 
 import numpy as np
 import pybullet as p
 
 from armsearch.robot.interfaces import RobotError
+from armsearch.robot.worldview import WorldView
 
 if TYPE_CHECKING:
-    from armsearch.robot.world import PybulletWorld
+    from armsearch.robot.bodies import BodyPool
     from armsearch.search.structured import SearchModel
 
 SceneName = Literal["table", "conveyor", "railway"]
@@ -118,6 +119,33 @@ class Footprint:
         return mask
 
 
+class Stage(WorldView, Protocol):
+    """The world as a scene builds on it: :class:`~armsearch.robot.worldview.WorldView`, its body pool, and
+    the registration of what the scene puts there (fixed bodies, riders, belt marks, distractors)."""
+
+    @property
+    def pool(self) -> BodyPool: ...
+
+    def add_rider(self, body: int, centre: np.ndarray, *, kind: str | None = None,
+                  orientation: tuple[float, float, float, float] | None = None) -> None:
+        """``body`` (placed at ``centre`` at time 0) moves with the object; ``kind`` names it for contacts."""
+        ...
+
+    def add_fixed(self, body: int, kind: str) -> None:
+        """A fixed body of the scene the arm may touch, named ``kind``."""
+        ...
+
+    def add_mark(self, body: int, along_m: float, span: tuple[float, float]) -> None:
+        """A belt marking at ``along_m`` along the axis at time 0, wrapping round within ``span``."""
+        ...
+
+    def add_distractor(self, distractor: Distractor) -> None: ...
+
+    def jitter_rgb(self, rgb: tuple[float, ...], rng: np.random.Generator) -> Vec3:
+        """``rgb`` with the world's colour jitter."""
+        ...
+
+
 def scene_name(search: SearchModel, requested: str = "auto") -> SceneName:
     """The scene of a scenario: ``requested``, or by the rule of the module docstring for ``"auto"``."""
     if requested != "auto":
@@ -135,7 +163,7 @@ class Scene:
     name: ClassVar[SceneName]
     surface_rgb: ClassVar[Vec3] = TABLE_RGB
 
-    def __init__(self, world: PybulletWorld) -> None:
+    def __init__(self, world: Stage) -> None:
         self.world = world
         self.dress()
 
@@ -323,24 +351,24 @@ class RailwayScene(Scene):
         return body
 
 
-def _extents(world: PybulletWorld) -> tuple[float, float]:
+def _extents(world: WorldView) -> tuple[float, float]:
     """The lattice's length along the motion axis and across it (metres)."""
     lat = world.search.lattice
     along, cross = lat.cols * lat.block_m, lat.rows * lat.block_m
     return (along, cross) if world.motion_axis == "cols" else (cross, along)
 
 
-def _table_xy(world: PybulletWorld, along: float, cross: float) -> np.ndarray:
+def _table_xy(world: WorldView, along: float, cross: float) -> np.ndarray:
     """Table-frame (x, y) of (along, cross) coordinates."""
     return np.array([along, cross]) if world.motion_axis == "cols" else np.array([cross, along])
 
 
-def _table_half(world: PybulletWorld, half: tuple[float, float, float]) -> tuple[float, float, float]:
+def _table_half(world: WorldView, half: tuple[float, float, float]) -> tuple[float, float, float]:
     """Half extents in (along, cross, up) as table (x, y, z) half extents."""
     return half if world.motion_axis == "cols" else (half[1], half[0], half[2])
 
 
-def _along_cross(world: PybulletWorld, xy: np.ndarray) -> tuple[float, float]:
+def _along_cross(world: WorldView, xy: np.ndarray) -> tuple[float, float]:
     return (float(xy[0]), float(xy[1])) if world.motion_axis == "cols" else (float(xy[1]), float(xy[0]))
 
 

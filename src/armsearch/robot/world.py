@@ -6,7 +6,8 @@ with a world clock, distractors, and jittered colours and lighting.
 the arm of :mod:`armsearch.robot.arm` (IK moves charged their joint-space time, the push), the cameras
 of :mod:`armsearch.robot.camera` (eye-in-hand pictures, a third-person view) and the scenes of
 :mod:`armsearch.robot.scene` (table, conveyor, railway), built from the bodies of
-:mod:`armsearch.robot.bodies`.
+:mod:`armsearch.robot.bodies`. They hold the world typed as :class:`armsearch.robot.worldview.WorldView`
+(a scene as :class:`armsearch.robot.scene.Stage`), which it satisfies structurally: none imports this module.
 
 Conventions (shared with :mod:`armsearch.robot.geometry`): world frame = the Panda's base frame, the
 table top at ``table_top_m``, the lattice centred on ``table_centre_xy_m`` and turned by

@@ -14,9 +14,9 @@ SOLVERS: dict[str, str] = {
     "pbvi": "armsearch.solvers.pbvi:PBVISolver",
     "perseus": "armsearch.solvers.pbvi:PerseusSolver",
     "exact": "armsearch.solvers.exact:ExactValueIteration",
-    "qmdp": "armsearch.solvers.bounds:QMDPSolver",
-    "fib": "armsearch.solvers.bounds:FIBSolver",
-    "blind": "armsearch.solvers.bounds:BlindSolver",
+    "qmdp": "armsearch.solvers.qmdp_fib_blind:QMDPSolver",
+    "fib": "armsearch.solvers.qmdp_fib_blind:FIBSolver",
+    "blind": "armsearch.solvers.qmdp_fib_blind:BlindSolver",
 }
 
 

@@ -20,7 +20,7 @@ Conventions shared by both, so that their numbers agree:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -377,61 +377,84 @@ def exact_policy_value(model: TabularPOMDP, policy: Policy, tolerance: float = 1
     if alive <= 0.0:
         return ExactValue(0.0, 0.0, 0, 0)
 
-    nodes: list[np.ndarray] = [start]
-    index = {_belief_key(start): 0}
-    expanded: list[np.ndarray] = []  # node indices, one array per depth
-    expanded_rewards: list[np.ndarray] = []
-    rows: list[np.ndarray] = []
-    cols: list[np.ndarray] = []
-    probs: list[np.ndarray] = []
+    graph = _BeliefGraph([start], {_belief_key(start): 0})
     observation_t = np.transpose(model.observation_probs, (0, 2, 1))  # (A, Z, S)
     frontier = np.array([0])
     depth = 0
     while frontier.size and depth < depth_limit:
-        layer = np.stack([nodes[i] for i in frontier])
-        actions = policy_actions(model, policy, layer)
-        expanded.append(frontier)
-        expanded_rewards.append(model.immediate_rewards(layer)[np.arange(frontier.size), actions])
-        following: list[int] = []
-        for a in np.unique(actions):
-            chosen = actions == a
-            predicted = (model.transitions[a].T @ layer[chosen].T).T  # (n, S)
-            joint = predicted[:, None, :] * observation_t[a][None, :, :]  # (n, Z, S): P(s', z | b, a)
-            if allowed is not None:
-                joint *= allowed
-            p = joint.sum(axis=2)
-            possible = p > IMPOSSIBLE_BELOW
-            parent_row, _ = np.nonzero(possible)  # row-major, like joint[possible]
-            successors = joint[possible] / p[possible][:, None]
-            targets = np.empty(successors.shape[0], dtype=np.int64)
-            for k, successor in enumerate(successors):
-                key = _belief_key(successor)
-                found = index.get(key)
-                if found is None:
-                    found = len(nodes)
-                    if found >= max_beliefs:
-                        raise EvaluationError(
-                            f"the policy reaches more than {max_beliefs} distinct beliefs by depth "
-                            f"{depth + 1} (truncation depth {depth_limit} for tolerance {tolerance:g}): "
-                            "raise max_beliefs, "
-                            "loosen the tolerance, or use monte_carlo")
-                    index[key] = found
-                    nodes.append(successor)
-                    following.append(found)
-                targets[k] = found
-            rows.append(frontier[chosen][parent_row])
-            cols.append(targets)
-            probs.append(p[possible])
-        frontier = np.array(following, dtype=np.int64)
+        overflow = (f"the policy reaches more than {max_beliefs} distinct beliefs by depth "
+                    f"{depth + 1} (truncation depth {depth_limit} for tolerance {tolerance:g}): "
+                    "raise max_beliefs, "
+                    "loosen the tolerance, or use monte_carlo")
+        frontier = _expand_layer(model, policy, graph, frontier, allowed, observation_t, max_beliefs, overflow)
         depth += 1
-
-    n = len(nodes)
-    r = np.zeros(n)  # unexpanded (leaf) nodes keep value 0
-    r[np.concatenate(expanded)] = np.concatenate(expanded_rewards)
-    transition = sp.coo_array((np.concatenate(probs), (np.concatenate(rows), np.concatenate(cols))),
-                              shape=(n, n)).tocsc()  # duplicates (merged successors) are summed
-    system = (sp.identity(n, format="csc") - gamma * transition).tocsc()
-    values = np.atleast_1d(spla.spsolve(system, r))
+    values = graph.values(gamma)
     closed = frontier.size == 0
     error = 0.0 if closed else alive * gamma**depth * largest / (1.0 - gamma)
-    return ExactValue(alive * float(values[0]), error, n, depth)
+    return ExactValue(alive * float(values[0]), error, len(graph.nodes), depth)
+
+
+@dataclass
+class _BeliefGraph:
+    """A policy's reachable beliefs, merged by :func:`_belief_key`, with each expanded node's reward and edges."""
+
+    nodes: list[np.ndarray]
+    index: dict[bytes, int]
+    expanded: list[np.ndarray] = field(default_factory=list)  # node indices, one array per depth
+    expanded_rewards: list[np.ndarray] = field(default_factory=list)
+    rows: list[np.ndarray] = field(default_factory=list)
+    cols: list[np.ndarray] = field(default_factory=list)
+    probs: list[np.ndarray] = field(default_factory=list)
+
+    def node(self, belief: np.ndarray, max_beliefs: int, overflow: str) -> tuple[int, bool]:
+        """The node of ``belief`` and whether it is new; raise ``EvaluationError(overflow)`` past ``max_beliefs``."""
+        key = _belief_key(belief)
+        found = self.index.get(key)
+        if found is not None:
+            return found, False
+        found = len(self.nodes)
+        if found >= max_beliefs:
+            raise EvaluationError(overflow)
+        self.index[key] = found
+        self.nodes.append(belief)
+        return found, True
+
+    def values(self, gamma: float) -> np.ndarray:
+        """Solve V = r + gamma P V over the graph; unexpanded (leaf) nodes have r = 0 and no edges."""
+        n = len(self.nodes)
+        r = np.zeros(n)
+        r[np.concatenate(self.expanded)] = np.concatenate(self.expanded_rewards)
+        transition = sp.coo_array((np.concatenate(self.probs), (np.concatenate(self.rows), np.concatenate(self.cols))),
+                                  shape=(n, n)).tocsc()  # duplicates (merged successors) are summed
+        system = (sp.identity(n, format="csc") - gamma * transition).tocsc()
+        return np.atleast_1d(spla.spsolve(system, r))
+
+
+def _expand_layer(model: TabularPOMDP, policy: Policy, graph: _BeliefGraph, frontier: np.ndarray,
+                  allowed: np.ndarray | None, observation_t: np.ndarray, max_beliefs: int,
+                  overflow: str) -> np.ndarray:
+    """Expand the ``frontier`` nodes by the policy's actions; return the new nodes, the next frontier."""
+    layer = np.stack([graph.nodes[i] for i in frontier])
+    actions = policy_actions(model, policy, layer)
+    graph.expanded.append(frontier)
+    graph.expanded_rewards.append(model.immediate_rewards(layer)[np.arange(frontier.size), actions])
+    following: list[int] = []
+    for a in np.unique(actions):
+        chosen = actions == a
+        predicted = (model.transitions[a].T @ layer[chosen].T).T  # (n, S)
+        joint = predicted[:, None, :] * observation_t[a][None, :, :]  # (n, Z, S): P(s', z | b, a)
+        if allowed is not None:
+            joint *= allowed
+        p = joint.sum(axis=2)
+        possible = p > IMPOSSIBLE_BELOW
+        parent_row, _ = np.nonzero(possible)  # row-major, like joint[possible]
+        successors = joint[possible] / p[possible][:, None]
+        targets = np.empty(successors.shape[0], dtype=np.int64)
+        for k, successor in enumerate(successors):
+            targets[k], new = graph.node(successor, max_beliefs, overflow)
+            if new:
+                following.append(int(targets[k]))
+        graph.rows.append(frontier[chosen][parent_row])
+        graph.cols.append(targets)
+        graph.probs.append(p[possible])
+    return np.array(following, dtype=np.int64)

@@ -34,7 +34,7 @@ Every PURGE reports a proven bound on the value it drops; summed along the updat
 H V_n - e_n <= V_{n+1} <= H V_n.
 
 * Infinite horizon (gamma < 1). V_0 is the blind-policy values
-  (:func:`~armsearch.solvers.bounds.blind_policy`) and, with ``warm_start``, their point-based backups at
+  (:func:`~armsearch.solvers.qmdp_fib_blind.blind_policy`) and, with ``warm_start``, their point-based backups at
   the beliefs reachable from b0 (Pineau, Gordon and Thrun 2003). Every vector is then the value of a policy
   tree with blind leaves (or below it), so V_n <= V* everywhere and ``lower = V_n(b0)``; without the warm
   start V_0 <= H V_0 and the iterates also rise monotonically (up to the pruning loss e_n). With
@@ -71,7 +71,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import ClassVar
 
 import numpy as np
@@ -84,7 +84,7 @@ from armsearch.pomdp.model import TabularPOMDP
 from armsearch.pomdp.policy import AlphaVectorPolicy
 from armsearch.solvers.backup import Backprojection, point_backup, prune_pointwise_dominated
 from armsearch.solvers.base import AnytimeClock, Budget, ProgressCallback, SolverResult, require_discounted
-from armsearch.solvers.bounds import blind_policy, fib_values
+from armsearch.solvers.qmdp_fib_blind import blind_policy, fib_values
 
 #: A cross sum larger than this many numbers (vectors x states) is not built; the run stops instead.
 MAX_CROSS_SUM_ENTRIES = 20_000_000
@@ -484,84 +484,124 @@ class ExactValueIteration:
         if not finite:
             require_discounted(model, "exact value iteration without a horizon")
         clock = AnytimeClock(budget)
-        gamma, b0 = model.discount, model.initial_belief
         r_min, r_max = _reward_range(model)
-        base_seeds = np.vstack([b0, np.full(model.n_states, 1.0 / model.n_states)])
-        counters: dict[str, float] = {"lp_calls": 0.0, "lp_rounds": 0.0}
-
-        def check() -> None:
-            if clock.out_of_time():
-                raise _Stop("time")
-
+        base_seeds = np.vstack([model.initial_belief, np.full(model.n_states, 1.0 / model.n_states)])
+        run = _Run(model, clock, progress, base_seeds, r_min, r_max)
         if finite:
-            alphas, actions = np.zeros((1, model.n_states)), np.zeros(1, dtype=np.int64)
+            run.alphas, run.actions = np.zeros((1, model.n_states)), np.zeros(1, dtype=np.int64)
+            run.global_error = 0.0  # E_n, the accumulated pruning error
         else:
-            fib_upper = float(np.max(fib_values(model) @ b0))
-            blind = blind_policy(model)
-            alphas, actions = blind.alphas, blind.actions
-            try:
-                if self.warm_start:
-                    alphas, actions = _point_based_start(model, alphas, actions, clock)
-                start = purge(alphas, tolerance=self._tolerance(model, alphas), check=check)
-                alphas, actions = alphas[start.indices], actions[start.indices]
-            except _Stop:
-                pass  # out of time while pruning the start set: it is a valid lower bound unpruned
-            except KeyboardInterrupt:
-                clock.interrupted = True
-        seeds = base_seeds
-        epochs, residual, error, global_error, stop_reason = 0, math.nan, 0.0, math.inf, ""
-        converged = False
-
-        def bracket(n: int) -> tuple[float, float]:
-            """The certified bracket of V*(b0) (of V*_h(b0) with a horizon) after n epochs (module doc)."""
-            value = float(np.max(alphas @ b0))
-            if finite:
-                steps_left = self.horizon - n
-                tail = steps_left if gamma == 1.0 else (1 - gamma**steps_left) / (1 - gamma)
-                return value + gamma**n * r_min * tail, value + global_error + gamma**n * r_max * tail
-            return value, min(upper, fib_upper, value + global_error)
-
-        if finite:
-            global_error = 0.0  # E_n, the accumulated pruning error
-        upper = math.inf
-        lower, upper = bracket(0)
+            self._infinite_start(run)
+        run.lower, run.upper = self._bracket(run, 0)
         try:
-            clock.report(lower, upper, alphas.shape[0], progress)
+            clock.report(run.lower, run.upper, run.alphas.shape[0], progress)
             for n in ([] if clock.interrupted else clock.iterations()):
-                try:
-                    new_alphas, new_actions, new_error, witnesses = self._dp_update(
-                        model, alphas, seeds, check, counters)
-                    new_residual = math.nan if finite else self._residual(new_alphas, alphas, check, counters)
-                except _Stop as stop:
-                    stop_reason = stop.reason
-                    break
-                alphas, actions, error, residual, epochs = new_alphas, new_actions, new_error, new_residual, n
-                seeds = np.vstack([base_seeds, witnesses[:MAX_SEEDS]])
-                # finite: E_n = e_n + gamma E_{n-1}; infinite: |V* - V_n| <= (gamma r + e_n) / (1 - gamma)
-                global_error = (error + gamma * global_error if finite
-                                else (gamma * residual + error) / (1.0 - gamma))
-                lower, upper = bracket(n)
-                clock.report(lower, upper, alphas.shape[0], progress)
-                if finite and n >= self.horizon:
-                    converged = True
-                    break
-                if not finite and (global_error <= self.epsilon / 2 or clock.converged(lower, upper)):
-                    converged = True
+                if self._epoch(run, n):
                     break
         except KeyboardInterrupt:
             clock.interrupted = True
+        return self._result(run)
+
+    def _infinite_start(self, run: _Run) -> None:
+        """The infinite-horizon start: the FIB bound on V*(b0), and the blind vectors (warm-started, purged)."""
+        model = run.model
+        run.fib_upper = float(np.max(fib_values(model) @ model.initial_belief))
+        blind = blind_policy(model)
+        run.alphas, run.actions = blind.alphas, blind.actions
+        try:
+            if self.warm_start:
+                run.alphas, run.actions = _point_based_start(model, run.alphas, run.actions, run.clock)
+            start = purge(run.alphas, tolerance=self._tolerance(model, run.alphas), check=run.check)
+            run.alphas, run.actions = run.alphas[start.indices], run.actions[start.indices]
+        except _Stop:
+            pass  # out of time while pruning the start set: it is a valid lower bound unpruned
+        except KeyboardInterrupt:
+            run.clock.interrupted = True
+
+    def _bracket(self, run: _Run, n: int) -> tuple[float, float]:
+        """The certified bracket of V*(b0) (of V*_h(b0) with a horizon) after n epochs (module doc)."""
+        gamma = run.model.discount
+        value = float(np.max(run.alphas @ run.model.initial_belief))
+        if self.horizon is not None:
+            steps_left = self.horizon - n
+            tail = steps_left if gamma == 1.0 else (1 - gamma**steps_left) / (1 - gamma)
+            return value + gamma**n * run.r_min * tail, value + run.global_error + gamma**n * run.r_max * tail
+        return value, min(run.upper, run.fib_upper, value + run.global_error)
+
+    def _epoch(self, run: _Run, n: int) -> bool:
+        """Epoch n: one DP update, its error bounds and bracket; whether the run stops here."""
+        finite = self.horizon is not None
+        model, gamma = run.model, run.model.discount
+        try:
+            new_alphas, new_actions, new_error, witnesses = self._dp_update(
+                model, run.alphas, run.seeds, run.check, run.counters)
+            new_residual = math.nan if finite else self._residual(new_alphas, run.alphas, run.check, run.counters)
+        except _Stop as stop:
+            run.stop_reason = stop.reason
+            return True
+        run.alphas, run.actions, run.error, run.residual, run.epochs = (new_alphas, new_actions, new_error,
+                                                                        new_residual, n)
+        run.seeds = np.vstack([run.base_seeds, witnesses[:MAX_SEEDS]])
+        # finite: E_n = e_n + gamma E_{n-1}; infinite: |V* - V_n| <= (gamma r + e_n) / (1 - gamma)
+        run.global_error = (run.error + gamma * run.global_error if finite
+                            else (gamma * run.residual + run.error) / (1.0 - gamma))
+        run.lower, run.upper = self._bracket(run, n)
+        run.clock.report(run.lower, run.upper, run.alphas.shape[0], run.progress)
+        if finite and n >= self.horizon:
+            run.converged = True
+            return True
+        if not finite and (run.global_error <= self.epsilon / 2 or run.clock.converged(run.lower, run.upper)):
+            run.converged = True
+            return True
+        return False
+
+    def _result(self, run: _Run) -> SolverResult:
         stats = {
-            "epochs": float(epochs),
-            "vectors": float(alphas.shape[0]),
-            "lp_calls": counters["lp_calls"],
-            "lp_rounds": counters["lp_rounds"],
-            "residual": residual,
-            "prune_error": error,
-            "global_error": global_error,
-            "stopped_mid_epoch": float(bool(stop_reason)),
-            "vector_limit_exceeded": float(stop_reason == "vectors"),
+            "epochs": float(run.epochs),
+            "vectors": float(run.alphas.shape[0]),
+            "lp_calls": run.counters["lp_calls"],
+            "lp_rounds": run.counters["lp_rounds"],
+            "residual": run.residual,
+            "prune_error": run.error,
+            "global_error": run.global_error,
+            "stopped_mid_epoch": float(bool(run.stop_reason)),
+            "vector_limit_exceeded": float(run.stop_reason == "vectors"),
         }
-        interrupted = clock.interrupted or stop_reason == "vectors"
-        return SolverResult(self.name, AlphaVectorPolicy(alphas, actions), lower, upper, clock.elapsed,
-                            epochs, converged=converged, interrupted=interrupted,
-                            history=clock.history, stats=stats)
+        interrupted = run.clock.interrupted or run.stop_reason == "vectors"
+        return SolverResult(self.name, AlphaVectorPolicy(run.alphas, run.actions), run.lower, run.upper,
+                            run.clock.elapsed, run.epochs, converged=run.converged, interrupted=interrupted,
+                            history=run.clock.history, stats=stats)
+
+
+@dataclass(eq=False)
+class _Run:
+    """One run of :meth:`ExactValueIteration.solve`: its model, clock and counters, the current vectors, their
+    certified errors and the bracket of V*(b0)."""
+
+    model: TabularPOMDP
+    clock: AnytimeClock
+    progress: ProgressCallback | None
+    base_seeds: np.ndarray  # b0 and the uniform belief, always among the purge seeds
+    r_min: float
+    r_max: float
+    alphas: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    actions: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    seeds: np.ndarray = field(init=False)  # the purge seeds: base_seeds and the last epoch's witnesses
+    counters: dict[str, float] = field(default_factory=lambda: {"lp_calls": 0.0, "lp_rounds": 0.0})
+    fib_upper: float = math.inf
+    epochs: int = 0
+    residual: float = math.nan
+    error: float = 0.0
+    global_error: float = math.inf
+    stop_reason: str = ""
+    converged: bool = False
+    lower: float = math.nan
+    upper: float = math.inf
+
+    def __post_init__(self) -> None:
+        self.seeds = self.base_seeds
+
+    def check(self) -> None:
+        """Raise :class:`_Stop` when the budget's time is up (the callback the purges poll)."""
+        if self.clock.out_of_time():
+            raise _Stop("time")

@@ -45,8 +45,8 @@ from armsearch.pomdp.model import TabularPOMDP
 from armsearch.pomdp.policy import AlphaVectorPolicy
 from armsearch.solvers.backup import Backprojection, point_backup_links
 from armsearch.solvers.base import AnytimeClock, Budget, ProgressCallback, SolverResult, require_discounted
-from armsearch.solvers.bounds import blind_policy, fib_values
 from armsearch.solvers.evaluate import ModelSampler, update_rows
+from armsearch.solvers.qmdp_fib_blind import blind_policy, fib_values
 
 #: Beliefs are the same point when they agree after rounding to this many decimals.
 BELIEF_DECIMALS = 9

@@ -71,8 +71,8 @@ from armsearch.pomdp.belief import IMPOSSIBLE_BELOW
 from armsearch.pomdp.model import TabularPOMDP
 from armsearch.pomdp.policy import AlphaVectorPolicy
 from armsearch.solvers.base import AnytimeClock, Budget, ProgressCallback, SolverResult, require_discounted
-from armsearch.solvers.bounds import blind_policy
-from armsearch.solvers.upper_bound import SawtoothUpperBound
+from armsearch.solvers.qmdp_fib_blind import blind_policy
+from armsearch.solvers.sawtooth import SawtoothUpperBound
 
 #: An alpha vector is only added when it raises the lower bound at its belief by more than this.
 LOWER_IMPROVEMENT = 1e-12

@@ -25,7 +25,7 @@ import scipy.sparse as sp
 
 from armsearch.pomdp.model import TabularPOMDP
 from armsearch.solvers.base import require_discounted
-from armsearch.solvers.bounds import FIXED_POINT_TOLERANCE, MAX_FIXED_POINT_ITERATIONS
+from armsearch.solvers.qmdp_fib_blind import FIXED_POINT_TOLERANCE, MAX_FIXED_POINT_ITERATIONS
 
 #: A belief whose largest entry is this close to 1 counts as a corner.
 CORNER_TOLERANCE = 1e-9
@@ -42,7 +42,7 @@ DENSE_RECHECK = 16
 
 
 def fib_corners(model: TabularPOMDP) -> np.ndarray:
-    """max_a Q_FIB(s, a) for every state: the values of :func:`armsearch.solvers.bounds.fib_values`, by
+    """max_a Q_FIB(s, a) for every state: the values of :func:`armsearch.solvers.qmdp_fib_blind.fib_values`, by
     the same iteration from QMDP and the same stopping rule, with every action and observation in one
     sparse product per step (much faster when gamma is near 1 and the fixed point takes many steps).
 
