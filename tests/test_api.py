@@ -17,8 +17,8 @@ from typer.testing import CliRunner
 import armsearch
 from armsearch.cli.main import app
 from armsearch.evaluation.episode import ModelSensor, run_episode, sample_truth
+from armsearch.evaluation.metric_plots import PLOT_FILES
 from armsearch.evaluation.montecarlo import EvaluationResult
-from armsearch.evaluation.plots import PLOT_FILES
 from armsearch.evaluation.store import ResultStore
 from armsearch.planners.policy import PolicyPlanner
 from armsearch.pomdp.errors import ArmsearchError

@@ -20,9 +20,9 @@ from typer.testing import CliRunner
 
 from armsearch.cli import evaluate_commands
 from armsearch.cli.main import app
+from armsearch.evaluation.metric_plots import PLOT_FILES, empirical_cdf, success_by_budget
 from armsearch.evaluation.metrics import EpisodeRecord
 from armsearch.evaluation.montecarlo import EvaluationError, PlannerSpec, PolicySpec
-from armsearch.evaluation.plots import PLOT_FILES, empirical_cdf, success_by_budget
 from armsearch.evaluation.specs import RegistryPolicySpec, planner_spec
 from armsearch.planners import PLANNER_NAMES
 from armsearch.planners.leaves import MaxLeaf, PolicyLeaf

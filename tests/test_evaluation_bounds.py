@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import minimize_scalar
 
-from armsearch.evaluation.bounds import (
+from armsearch.evaluation.information_bound import (
     binary_channel_capacity,
     binary_entropy,
     information_bound,

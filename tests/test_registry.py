@@ -5,6 +5,7 @@ from __future__ import annotations
 import inspect
 import json
 import pickle
+from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
@@ -147,6 +148,18 @@ def test_the_defaults_are_planners_that_do_not_lose_to_greedy() -> None:
         assert not REGISTRY[name].loses_to_greedy
     moving = armsearch.load("production-line")
     assert api.default_planner(moving) == "rollout" and not REGISTRY["rollout"].loses_to_greedy
+    assert api.default_planner(armsearch.load("seed-box")) == "rollout"  # pinned: was policy, which loses
+
+
+def test_run_uses_the_policy_it_is_given_and_rollout_otherwise(tmp_path: Path) -> None:
+    plain = runner.invoke(app, ["run", "--seed", "3", "--json"])
+    assert plain.exit_code == 0, plain.output
+    assert "rollout" in plain.output
+    policy = tmp_path / "policy.npz"
+    assert runner.invoke(app, ["plan", "--solver", "blind", "--time", "1", "-o", str(policy)]).exit_code == 0
+    given = runner.invoke(app, ["run", "--seed", "3", "--policy", str(policy), "--json"])
+    assert given.exit_code == 0, given.output
+    assert "policy" in given.output and "rollout" not in given.output
 
 
 def test_pomdp_errors_re_exports_the_base_errors() -> None:

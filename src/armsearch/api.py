@@ -47,7 +47,8 @@ DEFAULT_PRECISION = 1e-3
 FORMULATIONS: tuple[str, ...] = ("auto", "camera-in-action", "camera-in-state")
 #: The reference of the paired differences when it is evaluated: a baseline that needs no solver.
 DEFAULT_REFERENCE = "greedy"
-#: The planner for a moving object, whose offline (camera-in-state) policy would be too large to solve.
+#: The default planner: the rollout over greedy (it needs no offline solve, and a moving object's offline
+#: camera-in-state policy would be too large to solve).
 ONLINE_PLANNER = "rollout"
 
 
@@ -76,9 +77,9 @@ def load(scenario: str | os.PathLike[str] | Scenario | SearchModel | None = None
 
 
 def default_planner(search: SearchModel) -> str:
-    """The planner to use when none is named: ``policy`` for a static object, :data:`ONLINE_PLANNER` for a
-    moving one."""
-    return "policy" if search.is_static else ONLINE_PLANNER
+    """The planner to use when none is named: :data:`ONLINE_PLANNER`, static or moving (``armsearch planners``
+    lists each planner's standing against greedy)."""
+    return ONLINE_PLANNER
 
 
 def needs_policy(name: str) -> bool:
@@ -375,7 +376,7 @@ class Evaluation:
 
     def plot(self, folder: str | os.PathLike[str]) -> list[Path]:
         """Write the snapshot CDF, success-by-budget and travel figures (PNG) into ``folder``; their paths."""
-        from armsearch.evaluation.plots import save_evaluation_plots
+        from armsearch.evaluation.metric_plots import save_evaluation_plots
 
         paths = save_evaluation_plots(self.records, folder)
         self.plots = str(folder)

@@ -297,7 +297,7 @@ def _print_plots(paths: Sequence[Path]) -> None:
 
 
 def _write_plots(records: Sequence[EpisodeRecord], directory: Path) -> list[Path]:
-    from armsearch.evaluation.plots import save_evaluation_plots
+    from armsearch.evaluation.metric_plots import save_evaluation_plots
 
     paths = save_evaluation_plots(records, directory)
     _print_plots(paths)

@@ -21,6 +21,7 @@ from armsearch.cli.common import (
     app,
     build_planner,
     check_pixels,
+    check_planner_name,
     err,
     fmt_value,
     out,
@@ -201,8 +202,8 @@ def run(
     scenario: ScenarioArgument = None,
     planner: Annotated[str | None, typer.Option(
         help="policy (the offline point-based policy), lookahead, rollout, infogain, pomcp, pouct (needs pomdp_py), "
-             "greedy, index, raster, coarse-to-fine or flow-sweep. Default: policy for a static object, rollout "
-             "for a moving one (its offline policy would be too large to solve).", show_default=False)] = None,
+             "greedy, index, raster, coarse-to-fine or flow-sweep (`armsearch planners` lists them). Default: "
+             "policy when --policy is given, else rollout.", show_default=False)] = None,
     backend: Annotated[str, typer.Option(help="model: observations sampled from the scenario's detection "
                                               "model; pybullet: a simulated Panda with a hand camera and "
                                               "the colour/shape detector, then the reach.")] = "model",
@@ -226,7 +227,8 @@ def run(
     if backend not in BACKENDS:
         raise ArmsearchError(f"--backend {backend!r} is not available; backends: {', '.join(BACKENDS)}")
     search = api.load(scenario)
-    planner = api.default_planner(search) if planner is None else planner
+    if planner is None:
+        planner = "policy" if policy is not None else api.default_planner(search)
     if backend == "pybullet":
         run_pybullet(search, planner_name=planner, policy_file=policy, seed=seed, time_s=time_s,
                      formulation=formulation, max_snapshots=max_snapshots, png=png, gif=gif, log_path=log,
@@ -257,28 +259,33 @@ def demo(
     scenario_name: Annotated[str, typer.Option("--scenario", help="A built-in scenario (`armsearch scenarios`) "
                                                                   "or a scenario file.")] = "seed-box",
     seed: int = 3,
-    time_s: Annotated[float, typer.Option("--time", help="Solver time budget in seconds.")] = 15.0,
+    planner: Annotated[str | None, typer.Option(help="The planner (`armsearch planners`); default rollout. "
+                                                     "`policy` solves the scenario offline first.",
+                                                show_default=False)] = None,
+    time_s: Annotated[float, typer.Option("--time", help="Solver time budget in seconds (for a planner that needs "
+                                                         "an offline policy).")] = 15.0,
     out_dir: Annotated[Path, typer.Option("--out", help="Folder for the PNG and GIFs.")] = Path("out/demo"),
     arm: Annotated[bool, typer.Option(help="Also run the search with the simulated arm (pybullet) and reach.")]
     = True,
     as_json: JsonOption = False,
 ) -> None:
-    """A scenario end to end (default: the built-in seed-box): describe, plan, search on the model, draw the
-    beliefs; then the same planner drives the simulated arm, which reaches for the object. A static scenario
-    is solved offline and searched with its policy; a moving one with the rollout planner."""
+    """A scenario end to end (default: the built-in seed-box): describe, search on the model, draw the
+    beliefs; then the same planner drives the simulated arm, which reaches for the object. The default planner
+    is the rollout; ``--planner policy`` solves the scenario offline and searches with its policy."""
     search = api.load(scenario_name)
     out.print(f"[bold]armsearch demo[/] — {escape(search.summary())}")
     for note in search.notes:
         out.print(f"[dim]note: {escape(note)}[/]")
     out_dir.mkdir(parents=True, exist_ok=True)
     policy_file: Path | None = None
-    planner_name = api.default_planner(search)
-    if planner_name == "policy":
+    planner_name = api.default_planner(search) if planner is None else planner
+    check_planner_name(planner_name)
+    if api.needs_policy(planner_name):
         policy_file = out_dir / "policy.npz"
         solve_policy(search, "sarsop", time_s, 1e-3, "auto").save(policy_file)
     else:
-        out.print(f"[dim]the object moves: searching with the {planner_name} planner (online, on the drift "
-                  "model)[/]")
+        motion = "" if search.is_static else ", on the drift model"
+        out.print(f"[dim]searching with the {planner_name} planner (online{motion})[/]")
     searched = _run_search(search, planner_name, policy_file, seed, time_s, "auto", None)
     summary = _report(search, searched)
     _figures(searched, out_dir / "search.png", out_dir / "search.gif")

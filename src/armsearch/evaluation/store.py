@@ -38,7 +38,7 @@ from armsearch.evaluation.metrics import CONFIDENCE, EpisodeRecord, PlannerMetri
 from armsearch.pomdp.errors import ArmsearchError
 
 if TYPE_CHECKING:
-    from armsearch.evaluation.montecarlo import EvaluationResult
+    from armsearch.evaluation.results import EvaluationResult
 
 SCHEMA_VERSION = 3
 #: Columns added after schema version 1, by the version that added them.

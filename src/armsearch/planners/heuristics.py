@@ -47,7 +47,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from armsearch.planners.base import Decision, Planner, best_viewpoint, normalized_belief
-from armsearch.pomdp.errors import ArmsearchError, ModelError
+from armsearch.pomdp.errors import ArmsearchError, ModelError, PlannerOptionError
 from armsearch.search.folding import FoldedTable
 from armsearch.search.onestep import InformationGains, per_unit, snapshot_costs
 from armsearch.search.structured import SearchModel
@@ -91,7 +91,7 @@ class GreedyPlanner:
 
     def __init__(self, search: SearchModel, min_gain_bits: float = 1e-6, min_cost: float = 1e-9) -> None:
         if not min_cost > 0:
-            raise ModelError(f"greedy planner: min_cost must be positive, got {min_cost}")
+            raise PlannerOptionError(f"greedy: min_cost must be positive, got {min_cost}; give min_cost > 0")
         self.search = search
         self.min_gain_bits = float(min_gain_bits)
         self.min_cost = float(min_cost)
@@ -146,7 +146,7 @@ class IndexPlanner:
 
     def __init__(self, search: SearchModel, min_detection: float = 1e-12, min_cost: float = 1e-9) -> None:
         if not min_cost > 0:
-            raise ModelError(f"index planner: min_cost must be positive, got {min_cost}")
+            raise PlannerOptionError(f"index: min_cost must be positive, got {min_cost}; give min_cost > 0")
         self.search = search
         self.min_detection = float(min_detection)
         self.min_cost = float(min_cost)
@@ -206,7 +206,8 @@ class RasterPlanner:
 
     def __init__(self, search: SearchModel, min_mass: float = 1e-9, passes: int | None = None) -> None:
         if passes is not None and passes < 1:
-            raise ModelError(f"raster planner: passes must be at least 1 (or None for no limit), got {passes}")
+            raise PlannerOptionError(f"raster: passes must be at least 1, got {passes}; give passes >= 1 or None "
+                                     "for no limit")
         self.search = search
         self.min_mass = float(min_mass)
         self.passes = passes
@@ -270,7 +271,8 @@ class CoarseToFinePlanner:
 
     def __init__(self, search: SearchModel, confident: float = 0.8, min_mass: float = 1e-9) -> None:
         if not 0.0 < confident <= 1.0:
-            raise ModelError(f"coarse-to-fine planner: confident must lie in (0, 1], got {confident}")
+            raise PlannerOptionError(f"coarse-to-fine: confident must lie in (0, 1], got {confident}; give "
+                                     "0 < confident <= 1")
         self.search = search
         self.confident = float(confident)
         self.min_mass = float(min_mass)
@@ -393,5 +395,6 @@ def make_heuristic_planner(name: str, search: SearchModel, **options: Any) -> Pl
     unknown = sorted(set(options) - (set(parameters) - {"search"}))
     if unknown:
         allowed = ", ".join(p for p in parameters if p != "search")
-        raise ArmsearchError(f"planner {name!r}: unknown option(s) {', '.join(unknown)} (options: {allowed})")
+        raise PlannerOptionError(f"planner {name!r}: unknown option(s) {', '.join(unknown)} (options: {allowed}); "
+                                 "give only these options")
     return factory(search, **options)

@@ -26,7 +26,7 @@ import numpy as np
 
 from armsearch.planners.base import Decision, best_viewpoint, normalized_belief
 from armsearch.planners.heuristics import GreedyPlanner
-from armsearch.pomdp.errors import ModelError
+from armsearch.pomdp.errors import PlannerOptionError
 from armsearch.search.onestep import entropies, per_unit, snapshot_costs
 from armsearch.search.structured import SearchModel
 from armsearch.search.values import stop_rule_viewpoints
@@ -52,9 +52,10 @@ class InformationLookaheadPlanner:
     def __init__(self, search: SearchModel, *, weight: float = DEFAULT_WEIGHT,
                  candidates: int | None = DEFAULT_CANDIDATES, min_gain_bits: float = 1e-6) -> None:
         if not (np.isfinite(weight) and weight >= 0):
-            raise ModelError(f"infogain planner: weight must be a number >= 0, got {weight}")
+            raise PlannerOptionError(f"infogain: weight must be a finite number >= 0, got {weight}; give weight >= 0")
         if candidates is not None and candidates < 1:
-            raise ModelError(f"infogain planner: candidates must be >= 1 per zoom level (or None), got {candidates}")
+            raise PlannerOptionError(f"infogain: candidates must be >= 1 per zoom level, got {candidates}; give "
+                                     "candidates >= 1 or None for all")
         self.search = search
         self.weight = float(weight)
         self.candidates = candidates

@@ -50,7 +50,7 @@ from armsearch.planners.leaves import (
 )
 from armsearch.planners.rollout import RolloutPlanner
 from armsearch.pomdp.belief import IMPOSSIBLE_BELOW
-from armsearch.pomdp.errors import ModelError
+from armsearch.pomdp.errors import ModelError, PlannerOptionError
 from armsearch.search.detection import SEEN
 from armsearch.search.onestep import DriftingEndValues, EndValues, Layers, Successors
 from armsearch.search.structured import HOME, SearchModel
@@ -154,15 +154,19 @@ class LookaheadPlanner:
                  leaf: LeafEvaluator | None = None, upper: LeafEvaluator | None = None,
                  stop_rule: bool = False, floor_rollouts: int = DEFAULT_FLOOR_ROLLOUTS, seed: int = 0) -> None:
         if depth < 1:
-            raise ModelError(f"lookahead depth must be >= 1 snapshot, got {depth}")
+            raise PlannerOptionError(f"lookahead: depth must be >= 1 snapshot, got {depth}; give depth >= 1")
         if width is not None and width < 1:
-            raise ModelError(f"lookahead width must be >= 1 viewpoint per zoom level (or None for all), got {width}")
+            raise PlannerOptionError(f"lookahead: width must be >= 1 viewpoint per zoom level, got {width}; give "
+                                     "width >= 1 or None for all")
         if expansions is not None and expansions < 1:
-            raise ModelError(f"lookahead expansions must be >= 1 node (or None for no limit), got {expansions}")
+            raise PlannerOptionError(f"lookahead: expansions must be >= 1 node, got {expansions}; give "
+                                     "expansions >= 1 or None for no limit")
         if floor_rollouts < 0:
-            raise ModelError(f"lookahead floor_rollouts must be >= 0 (0: no floor), got {floor_rollouts}")
+            raise PlannerOptionError(f"lookahead: floor_rollouts must be >= 0, got {floor_rollouts}; give "
+                                     "floor_rollouts >= 0 (0: no floor)")
         if time_budget_s is not None and not time_budget_s > 0:
-            raise ModelError(f"lookahead time_budget_s must be > 0 seconds (or None), got {time_budget_s}")
+            raise PlannerOptionError(f"lookahead: time_budget_s must be > 0 seconds, got {time_budget_s}; give "
+                                     "time_budget_s > 0 or None for no limit")
         self.search = search
         self.ends = EndValues(search) if search.is_static else DriftingEndValues(search)
         self.depth = depth

@@ -45,7 +45,7 @@ import numpy as np
 
 from armsearch.planners.base import TIE_TOLERANCE, Decision
 from armsearch.planners.heuristics import GreedyPlanner
-from armsearch.pomdp.errors import ModelError
+from armsearch.pomdp.errors import ModelError, PlannerOptionError
 from armsearch.search.onestep import entropies
 from armsearch.search.structured import HOME, SearchModel
 from armsearch.search.values import final_rewards
@@ -140,26 +140,31 @@ class RolloutPlanner:
         min_weight = (DEFAULT_MIN_WEIGHT if static else DRIFT_MIN_WEIGHT) if min_weight is None else min_weight
         max_nodes = (DEFAULT_MAX_NODES if static else DRIFT_MAX_NODES) if max_nodes is None else max_nodes
         if estimator not in ("tree", "sampled"):
-            raise ModelError(f"rollout planner: estimator must be 'tree' or 'sampled', got {estimator!r}")
+            raise PlannerOptionError(f"rollout: estimator must be 'tree' or 'sampled', got {estimator!r}; give "
+                                     "estimator='tree' or estimator='sampled'")
         if not 0 < min_weight < 1:
-            raise ModelError(f"rollout planner: min_weight must lie in (0, 1), got {min_weight}")
+            raise PlannerOptionError(f"rollout: min_weight must lie in (0, 1), got {min_weight}; give "
+                                     "0 < min_weight < 1")
         if max_nodes < 1:
-            raise ModelError(f"rollout planner: max_nodes must be >= 1, got {max_nodes}")
+            raise PlannerOptionError(f"rollout: max_nodes must be >= 1, got {max_nodes}; give max_nodes >= 1")
         if not (np.isfinite(leaf_per_bit) and leaf_per_bit >= 0):
-            raise ModelError(f"rollout planner: leaf_per_bit must be a number >= 0, got {leaf_per_bit}")
+            raise PlannerOptionError(f"rollout: leaf_per_bit must be a finite number >= 0, got {leaf_per_bit}; give "
+                                     "leaf_per_bit >= 0")
         self.estimator: Estimator = estimator
         self.min_weight = float(min_weight)
         self.max_nodes = int(max_nodes)
         self.leaf_per_bit = float(leaf_per_bit)
         if candidates < 0:
-            raise ModelError(f"rollout planner: candidates must be >= 0 per zoom level, got {candidates}")
+            raise PlannerOptionError(f"rollout: candidates must be >= 0 per zoom level, got {candidates}; give "
+                                     "candidates >= 0 (0: the base policy's choice only)")
         if rollouts < 1:
-            raise ModelError(f"rollout planner: rollouts must be >= 1, got {rollouts}")
+            raise PlannerOptionError(f"rollout: rollouts must be >= 1, got {rollouts}; give rollouts >= 1")
         scenario = search.scenario
         if horizon is None:
             horizon = scenario.stop.max_snapshots if scenario is not None else DEFAULT_HORIZON
         if horizon < 1:
-            raise ModelError(f"rollout planner: horizon must be >= 1 snapshot, got {horizon}")
+            raise PlannerOptionError(f"rollout: horizon must be >= 1 snapshot, got {horizon}; give "
+                                     "horizon >= 1 or None for the scenario's limit")
         self.search = search
         self.candidates = int(candidates)
         self.rollouts = int(rollouts)
@@ -168,7 +173,8 @@ class RolloutPlanner:
         if wrong_penalty is None:
             wrong_penalty = (scenario_wrong_penalty(search) if estimator == "tree" else 0.0)
         if not (np.isfinite(wrong_penalty) and wrong_penalty >= 0):
-            raise ModelError(f"rollout planner: wrong_penalty must be >= 0, got {wrong_penalty}")
+            raise PlannerOptionError(f"rollout: wrong_penalty must be a finite number >= 0, got {wrong_penalty}; give "
+                                     "wrong_penalty >= 0 or None for the scenario's")
         self.wrong_penalty = float(wrong_penalty)
         self.base = GreedyPlanner(search)
         self.rng = np.random.default_rng(seed)

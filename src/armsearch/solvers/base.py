@@ -13,9 +13,19 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Protocol
 
+from armsearch.errors import ConfigurationError
 from armsearch.pomdp.errors import ModelError
 from armsearch.pomdp.model import TabularPOMDP
 from armsearch.pomdp.policy import AlphaVectorPolicy
+
+
+class SolverOptionError(ConfigurationError):
+    """A bad solver option. It is an ArmsearchError and a ValueError, the types such options raised before, so
+    both ``except`` clauses still catch it."""
+
+
+class SolverModelOptionError(SolverOptionError, ModelError):
+    """A bad solver option where a ModelError was raised before: ``except ModelError`` still catches it."""
 
 
 @dataclass(frozen=True)

@@ -79,11 +79,17 @@ import scipy.sparse as sp
 from scipy.optimize import linprog
 
 from armsearch.pomdp.belief import update_batch
-from armsearch.pomdp.errors import ArmsearchError
 from armsearch.pomdp.model import TabularPOMDP
 from armsearch.pomdp.policy import AlphaVectorPolicy
 from armsearch.solvers.backup import Backprojection, point_backup, prune_pointwise_dominated
-from armsearch.solvers.base import AnytimeClock, Budget, ProgressCallback, SolverResult, require_discounted
+from armsearch.solvers.base import (
+    AnytimeClock,
+    Budget,
+    ProgressCallback,
+    SolverOptionError,
+    SolverResult,
+    require_discounted,
+)
 from armsearch.solvers.qmdp_fib_blind import blind_policy, fib_values
 
 #: A cross sum larger than this many numbers (vectors x states) is not built; the run stops instead.
@@ -397,14 +403,16 @@ class ExactValueIteration:
     def __post_init__(self) -> None:
         if self.horizon is not None and (isinstance(self.horizon, bool) or not isinstance(self.horizon, int)
                                          or self.horizon < 1):
-            raise ArmsearchError(f"the exact solver's horizon must be a positive integer, "
-                                 f"got {self.horizon!r}")
+            raise SolverOptionError(f"exact: horizon must be a positive integer, got {self.horizon!r}; give "
+                                    "horizon >= 1 or None for the discounted infinite horizon")
         if not self.epsilon > 0:
-            raise ArmsearchError(f"the exact solver's epsilon must be positive, got {self.epsilon!r}")
+            raise SolverOptionError(f"exact: epsilon must be positive, got {self.epsilon!r}; give epsilon > 0")
         if not self.lp_tolerance >= 0:
-            raise ArmsearchError(f"the exact solver's lp_tolerance must be >= 0, got {self.lp_tolerance!r}")
+            raise SolverOptionError(f"exact: lp_tolerance must be >= 0, got {self.lp_tolerance!r}; give "
+                                    "lp_tolerance >= 0")
         if self.max_vectors is not None and self.max_vectors < 1:
-            raise ArmsearchError(f"the exact solver's max_vectors must be positive, got {self.max_vectors!r}")
+            raise SolverOptionError(f"exact: max_vectors must be positive, got {self.max_vectors!r}; give "
+                                    "max_vectors >= 1 or None for no limit")
 
     # ------------------------------------------------------------------ one epoch
     def _tolerance(self, model: TabularPOMDP, vectors: np.ndarray) -> float:

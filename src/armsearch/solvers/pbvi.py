@@ -44,7 +44,14 @@ from scipy.spatial.distance import cdist
 from armsearch.pomdp.model import TabularPOMDP
 from armsearch.pomdp.policy import AlphaVectorPolicy
 from armsearch.solvers.backup import Backprojection, point_backup_links
-from armsearch.solvers.base import AnytimeClock, Budget, ProgressCallback, SolverResult, require_discounted
+from armsearch.solvers.base import (
+    AnytimeClock,
+    Budget,
+    ProgressCallback,
+    SolverOptionError,
+    SolverResult,
+    require_discounted,
+)
 from armsearch.solvers.evaluate import ModelSampler, update_rows
 from armsearch.solvers.qmdp_fib_blind import blind_policy, fib_values
 
@@ -283,9 +290,10 @@ class PBVISolver:
 
     def __init__(self, *, max_beliefs: int = 500, backups_per_expansion: int = 10, seed: int = 0) -> None:
         if max_beliefs < 1:
-            raise ValueError(f"max_beliefs must be at least 1, got {max_beliefs}")
+            raise SolverOptionError(f"pbvi: max_beliefs must be at least 1, got {max_beliefs}; give max_beliefs >= 1")
         if backups_per_expansion < 1:
-            raise ValueError(f"backups_per_expansion must be at least 1, got {backups_per_expansion}")
+            raise SolverOptionError(f"pbvi: backups_per_expansion must be at least 1, got {backups_per_expansion}; "
+                                    "give backups_per_expansion >= 1")
         self.max_beliefs = max_beliefs
         self.backups_per_expansion = backups_per_expansion
         self.seed = seed
@@ -437,9 +445,9 @@ class PerseusSolver:
 
     def __init__(self, *, n_beliefs: int = 1000, horizon: int = 50, seed: int = 0) -> None:
         if n_beliefs < 1:
-            raise ValueError(f"n_beliefs must be at least 1, got {n_beliefs}")
+            raise SolverOptionError(f"perseus: n_beliefs must be at least 1, got {n_beliefs}; give n_beliefs >= 1")
         if horizon < 1:
-            raise ValueError(f"horizon must be at least 1, got {horizon}")
+            raise SolverOptionError(f"perseus: horizon must be at least 1 step, got {horizon}; give horizon >= 1")
         self.n_beliefs = n_beliefs
         self.horizon = horizon
         self.seed = seed

@@ -70,7 +70,14 @@ import scipy.sparse as sp
 from armsearch.pomdp.belief import IMPOSSIBLE_BELOW
 from armsearch.pomdp.model import TabularPOMDP
 from armsearch.pomdp.policy import AlphaVectorPolicy
-from armsearch.solvers.base import AnytimeClock, Budget, ProgressCallback, SolverResult, require_discounted
+from armsearch.solvers.base import (
+    AnytimeClock,
+    Budget,
+    ProgressCallback,
+    SolverOptionError,
+    SolverResult,
+    require_discounted,
+)
 from armsearch.solvers.qmdp_fib_blind import blind_policy
 from armsearch.solvers.sawtooth import SawtoothUpperBound
 
@@ -325,13 +332,15 @@ class SARSOPSolver:
 
     def __post_init__(self) -> None:
         if not 0.0 < self.kappa < 1.0:
-            raise ValueError(f"kappa must lie in (0, 1), got {self.kappa}")
+            raise SolverOptionError(f"sarsop: kappa must lie in (0, 1), got {self.kappa}; give 0 < kappa < 1")
         if self.max_depth < 1:
-            raise ValueError(f"max_depth must be at least 1, got {self.max_depth}")
+            raise SolverOptionError(f"sarsop: max_depth must be at least 1, got {self.max_depth}; give max_depth >= 1")
         if not 0.0 < self.prune_fraction < 1.0:
-            raise ValueError(f"prune_fraction must lie in (0, 1), got {self.prune_fraction}")
+            raise SolverOptionError(f"sarsop: prune_fraction must lie in (0, 1), got {self.prune_fraction}; give "
+                                    "0 < prune_fraction < 1")
         if not 0.0 <= self.policy_fraction < 1.0:
-            raise ValueError(f"policy_fraction must lie in [0, 1), got {self.policy_fraction}")
+            raise SolverOptionError(f"sarsop: policy_fraction must lie in [0, 1), got {self.policy_fraction}; give "
+                                    "0 <= policy_fraction < 1 (0: no policy trials)")
 
     # ------------------------------------------------------------------ Algorithm 1
     def solve(self, model: TabularPOMDP, budget: Budget = Budget(),

@@ -12,6 +12,7 @@ import numpy as np
 from armsearch.pomdp.belief import IMPOSSIBLE_BELOW
 from armsearch.pomdp.errors import ModelError
 from armsearch.pomdp.model import TabularPOMDP
+from armsearch.solvers.base import SolverModelOptionError
 
 MAX_TREE_BELIEFS = 5_000_000
 
@@ -19,7 +20,7 @@ MAX_TREE_BELIEFS = 5_000_000
 def finite_horizon_value(model: TabularPOMDP, belief: np.ndarray, horizon: int) -> float:
     """V_horizon(belief), exactly."""
     if horizon < 0:
-        raise ModelError(f"the horizon must be >= 0, got {horizon}")
+        raise SolverModelOptionError(f"finite_horizon_value: horizon must be >= 0, got {horizon}; give horizon >= 0")
     if (model.n_actions * model.n_observations) ** horizon > MAX_TREE_BELIEFS:
         raise ModelError(f"a belief tree of depth {horizon} with {model.n_actions} actions and "
                          f"{model.n_observations} observations is too large; use a solver")
