@@ -52,7 +52,7 @@ from armsearch.robot.calibration import MeasurementStore, collect_measurements, 
 from armsearch.robot.executive import build_world_and_detector, run_robot_search
 from armsearch.robot.world import WorldConfig
 from armsearch.search import SearchModel, default_scenario, scenario_from_dict
-from armsearch.search.planning import solve_scenario
+from armsearch.search.offline import solve_scenario
 from armsearch.search.scenario import builtin_scenario
 from armsearch.solvers.base import Budget
 

@@ -42,7 +42,7 @@ from armsearch.evaluation.montecarlo import EvaluationResult, PlannerSpec, evalu
 from armsearch.evaluation.specs import planner_spec
 from armsearch.planners.rollout import DEFAULT_MIN_WEIGHT, RolloutPlanner
 from armsearch.search import SearchModel, default_scenario, scenario_from_dict
-from armsearch.search.planning import ScenarioPolicy, solve_scenario
+from armsearch.search.offline import ScenarioPolicy, solve_scenario
 from armsearch.solvers.base import Budget
 
 console = Console(width=200)

@@ -3,7 +3,7 @@
 With ``reward.kind = "declare"`` the built-in scenario is a standard POMDP. This script solves it
 three ways in one run, each with the same budget, and prints the brackets on V(b0) side by side:
 
-* ``plan``: the scenario solved in memory (``armsearch.search.planning.solve_scenario``);
+* ``plan``: the scenario solved in memory (``armsearch.search.offline.solve_scenario``);
 * ``file``: the scenario exported to ``.pomdp``, read back and solved by the same SARSOP-style solver;
 * ``pomdpsol``: APPL SARSOP on the same ``.pomdp`` file, when a ``pomdpsol`` binary is on PATH.
 
@@ -35,7 +35,7 @@ from rich.table import Table
 from armsearch.pomdp.cassandra import read_pomdp
 from armsearch.search import SearchModel, default_scenario, scenario_from_dict
 from armsearch.search.export import export_scenario
-from armsearch.search.planning import solve_scenario
+from armsearch.search.offline import solve_scenario
 from armsearch.search.scenario import builtin_scenario
 from armsearch.solvers import make_solver
 from armsearch.solvers.base import Budget

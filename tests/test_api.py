@@ -23,7 +23,7 @@ from armsearch.evaluation.store import ResultStore
 from armsearch.planners.policy import PolicyPlanner
 from armsearch.pomdp.errors import ArmsearchError
 from armsearch.search import SearchModel, default_scenario
-from armsearch.search.planning import ScenarioPolicy
+from armsearch.search.offline import ScenarioPolicy
 from armsearch.search.scenario import BUILTIN_SCENARIOS, ScenarioError
 from armsearch.search.structured import HOME
 

@@ -11,9 +11,9 @@ from armsearch.pomdp.model import TabularPOMDP
 from armsearch.pomdp.policy import AlphaVectorPolicy
 from armsearch.pomdp.problems import tiger
 from armsearch.solvers.backup import point_backup
-from armsearch.solvers.evaluate import (
-    EvaluationError,
+from armsearch.solvers.policy_value import (
     ModelSampler,
+    PolicyEvaluationError,
     default_horizon,
     exact_policy_value,
     monte_carlo,
@@ -119,19 +119,19 @@ def test_bad_actions_and_arguments_are_refused() -> None:
         def action(self, belief: np.ndarray) -> int:
             return 7
 
-    with pytest.raises(EvaluationError, match="action index 7"):
+    with pytest.raises(PolicyEvaluationError, match="action index 7"):
         monte_carlo(model, Wrong(), episodes=10)
-    with pytest.raises(EvaluationError, match="at least 2 episodes"):
+    with pytest.raises(PolicyEvaluationError, match="at least 2 episodes"):
         monte_carlo(model, LISTEN, episodes=1)
-    with pytest.raises(EvaluationError, match="another model"):
+    with pytest.raises(PolicyEvaluationError, match="another model"):
         monte_carlo(model, AlphaVectorPolicy(np.zeros((1, 3)), [0]), episodes=10)
 
 
 def test_discount_one_needs_a_horizon() -> None:
     model = tiger(discount=1.0)
-    with pytest.raises(EvaluationError, match="horizon=N"):
+    with pytest.raises(PolicyEvaluationError, match="horizon=N"):
         monte_carlo(model, LISTEN, episodes=10)
-    with pytest.raises(EvaluationError, match="discount 1"):
+    with pytest.raises(PolicyEvaluationError, match="discount 1"):
         exact_policy_value(model, LISTEN)
     evaluation = monte_carlo(model, LISTEN, episodes=10, horizon=7)
     assert evaluation.mean == -7.0 and evaluation.horizon == 7
@@ -172,7 +172,7 @@ def test_truncation_error_bound_holds(model: TabularPOMDP, which: int) -> None:
 def test_too_many_beliefs_is_a_clear_error() -> None:
     model = tiger()
     never_stop = _ThresholdPolicy(2.0)  # listens forever; the chain has ~27 distinct beliefs
-    with pytest.raises(EvaluationError, match=r"more than 10 distinct beliefs.*raise max_beliefs"):
+    with pytest.raises(PolicyEvaluationError, match=r"more than 10 distinct beliefs.*raise max_beliefs"):
         exact_policy_value(model, never_stop, max_beliefs=10)
 
 

@@ -28,7 +28,7 @@ from armsearch.planners import PLANNER_NAMES
 from armsearch.planners.leaves import MaxLeaf, PolicyLeaf
 from armsearch.planners.lookahead import LookaheadPlanner
 from armsearch.search import SearchModel, default_scenario
-from armsearch.search.planning import ScenarioPolicy
+from armsearch.search.offline import ScenarioPolicy
 
 runner = CliRunner()
 CHEAP = "greedy,raster,index"

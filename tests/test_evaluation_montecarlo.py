@@ -24,7 +24,7 @@ from armsearch.evaluation.montecarlo import (
 from armsearch.evaluation.store import ResultStore
 from armsearch.search import SEEN, SearchModel
 from armsearch.search.detection import NOT_SEEN
-from armsearch.search.planning import solve_scenario
+from armsearch.search.offline import solve_scenario
 from armsearch.solvers.base import Budget
 from test_evaluation_helpers import (
     ChoicePlanner,

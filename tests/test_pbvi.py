@@ -17,7 +17,6 @@ from armsearch.pomdp.problems import tiger
 from armsearch.solvers import make_solver
 from armsearch.solvers.backup import Backprojection, point_backup, point_backup_links
 from armsearch.solvers.base import Budget, Progress
-from armsearch.solvers.evaluate import ModelSampler, exact_policy_value
 from armsearch.solvers.pbvi import (
     MIN_NEW_DISTANCE,
     PBVISolver,
@@ -28,6 +27,7 @@ from armsearch.solvers.pbvi import (
     expand_beliefs,
     perseus_stage,
 )
+from armsearch.solvers.policy_value import ModelSampler, exact_policy_value
 from armsearch.solvers.qmdp_fib_blind import blind_policy, fib_values
 from strategies import random_models
 

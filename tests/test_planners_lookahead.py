@@ -16,8 +16,8 @@ from armsearch.planners.leaves import EndLeaf, MaxLeaf, ModeUpperBound, PolicyLe
 from armsearch.planners.lookahead import LookaheadPlanner
 from armsearch.pomdp.errors import ModelError
 from armsearch.search import SearchModel, default_scenario, scenario_from_dict
+from armsearch.search.offline import solve_scenario
 from armsearch.search.onestep import EndValues
-from armsearch.search.planning import solve_scenario
 from armsearch.search.structured import HOME
 from armsearch.search.values import final_rewards, horizon_value
 from armsearch.solvers.base import Budget

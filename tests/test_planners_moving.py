@@ -78,7 +78,7 @@ def test_the_pomdp_planners_plan_with_the_drift_and_the_clock(name: str) -> None
     search = moving(motion={"speeds_m_s": [0.01, 0.03]})
     policy = None
     if name == "policy":
-        from armsearch.search.planning import solve_scenario
+        from armsearch.search.offline import solve_scenario
         from armsearch.solvers.base import Budget
 
         policy, _ = solve_scenario(search, "sarsop", Budget(time_s=2.0))

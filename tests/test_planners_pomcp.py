@@ -16,7 +16,7 @@ from armsearch.pomdp.errors import ArmsearchError
 from armsearch.pomdp.model import TabularPOMDP
 from armsearch.pomdp.problems import tiger
 from armsearch.search import HOME, SearchModel, default_scenario, scenario_from_dict
-from armsearch.search.planning import build_tabular
+from armsearch.search.offline import build_tabular
 from armsearch.solvers import make_solver
 from armsearch.solvers.base import Budget
 from strategies import random_models

@@ -23,7 +23,7 @@ from armsearch.planners.pomcp import PomcpError
 from armsearch.planners.pouct import pomdp_py_available
 from armsearch.planners.registry import REGISTRY, parse_spec, planner_entry
 from armsearch.planners.rollout import RolloutPlanner
-from armsearch.search.planning import ScenarioPolicy
+from armsearch.search.offline import ScenarioPolicy
 from armsearch.search.structured import SearchModel
 
 runner = CliRunner()

@@ -19,9 +19,9 @@ from armsearch.search import SearchModel, camera_in_action, default_scenario
 from armsearch.solvers import sarsop
 from armsearch.solvers import sawtooth as upper_bound
 from armsearch.solvers.base import Budget, Progress
-from armsearch.solvers.evaluate import monte_carlo
 from armsearch.solvers.exact import ExactValueIteration
 from armsearch.solvers.pbvi import PerseusSolver
+from armsearch.solvers.policy_value import monte_carlo
 from armsearch.solvers.qmdp_fib_blind import blind_policy, blind_values, fib_values
 from armsearch.solvers.sarsop import SARSOPSolver
 from armsearch.solvers.sawtooth import SawtoothUpperBound, fib_corners

@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 from armsearch.cli.main import app
 from armsearch.pomdp.cassandra import read_pomdp
 from armsearch.search import SearchModel, default_scenario, scenario_from_dict
-from armsearch.search.planning import build_tabular
+from armsearch.search.offline import build_tabular
 
 runner = CliRunner()
 SEED_TOML = default_scenario().to_toml()
@@ -160,7 +160,7 @@ def test_plan_and_the_exported_file_give_the_same_bounds(tmp_path: Path) -> None
     import warnings
 
     from armsearch.search.export import export_scenario
-    from armsearch.search.planning import solve_scenario
+    from armsearch.search.offline import solve_scenario
     from armsearch.solvers.base import Budget
     from armsearch.solvers.sarsop import SARSOPSolver
 

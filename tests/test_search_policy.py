@@ -8,7 +8,7 @@ import pytest
 from armsearch.evaluation.episode import ModelSensor, run_episode, sample_truth
 from armsearch.planners.policy import PolicyPlanner
 from armsearch.search import SearchModel, default_scenario
-from armsearch.search.planning import solve_scenario
+from armsearch.search.offline import solve_scenario
 from armsearch.solvers.base import Budget
 
 

@@ -34,7 +34,7 @@ if TYPE_CHECKING:
     from armsearch.evaluation.montecarlo import EvaluationResult, PlannerSpecLike, ProgressCallback
     from armsearch.evaluation.sink import ResultSink
     from armsearch.planners.base import Planner
-    from armsearch.search.planning import ScenarioPolicy
+    from armsearch.search.offline import ScenarioPolicy
     from armsearch.search.scenario import Scenario
     from armsearch.search.structured import SearchModel
     from armsearch.solvers.base import Budget
@@ -111,14 +111,14 @@ def _check_formulation(formulation: str) -> Any:
 def solve(search: SearchModel, solver: str = "sarsop", budget: Budget | float = DEFAULT_BUDGET_S, *,
           formulation: str = "auto", progress: SolverProgress | None = None, **solver_options: Any
           ) -> ScenarioPolicy:
-    """Solve ``search`` offline; the :class:`~armsearch.search.planning.ScenarioPolicy` (alpha vectors, bounds).
+    """Solve ``search`` offline; the :class:`~armsearch.search.offline.ScenarioPolicy` (alpha vectors, bounds).
 
     ``solver`` is a solver name (``sarsop``, ``pbvi``, ``perseus``, ``qmdp``, ``fib``, ``blind``),
     ``budget`` a Budget or seconds, ``formulation`` one of :data:`FORMULATIONS` (``auto``: the camera in
     the action when motion is free). ``progress`` sees the moving bounds; ``solver_options`` configure the
     solver. Save the policy with ``policy.save(path)``; ``planner("policy", search, path)`` reads it back.
     """
-    from armsearch.search.planning import solve_scenario
+    from armsearch.search.offline import solve_scenario
 
     policy, _ = solve_scenario(search, solver, as_budget(budget), _check_formulation(formulation),
                                progress=progress, **solver_options)
@@ -130,7 +130,7 @@ def load_policy(policy: ScenarioPolicy | str | os.PathLike[str] | None, search: 
     """``policy`` itself, or the policy file (``.npz`` of ``armsearch plan``) read for ``search``'s scenario."""
     if policy is None or not isinstance(policy, str | os.PathLike):
         return policy
-    from armsearch.search.planning import ScenarioPolicy
+    from armsearch.search.offline import ScenarioPolicy
 
     return ScenarioPolicy.load(policy, search)
 

@@ -23,7 +23,7 @@ from armsearch.solvers.base import Budget, Progress, SolverResult
 
 if TYPE_CHECKING:
     from armsearch.planners.base import Planner
-    from armsearch.search.planning import ScenarioPolicy
+    from armsearch.search.offline import ScenarioPolicy
     from armsearch.search.structured import SearchModel
 
 app = typer.Typer(

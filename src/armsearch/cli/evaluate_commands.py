@@ -36,7 +36,7 @@ from armsearch.pomdp.errors import ArmsearchError
 
 if TYPE_CHECKING:
     from armsearch.evaluation.metrics import EpisodeRecord, Interval, PlannerMetrics
-    from armsearch.search.planning import ScenarioPolicy
+    from armsearch.search.offline import ScenarioPolicy
     from armsearch.search.structured import SearchModel
 
 #: The planners `evaluate` compares when --planners is not given: those that beat greedy (`armsearch planners`), and

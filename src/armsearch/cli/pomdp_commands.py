@@ -57,7 +57,7 @@ def simulate(
 ) -> None:
     """Simulate a policy; print the mean discounted return with a 95% interval."""
     from armsearch.pomdp.files import load_policy, read_model
-    from armsearch.solvers.evaluate import monte_carlo
+    from armsearch.solvers.policy_value import monte_carlo
 
     model = read_model(file)
     alpha_policy = load_policy(policy, model)

@@ -32,7 +32,7 @@ from armsearch.planners.registry import parse_spec
 
 if TYPE_CHECKING:
     from armsearch.planners.base import Planner
-    from armsearch.search.planning import ScenarioPolicy
+    from armsearch.search.offline import ScenarioPolicy
     from armsearch.search.structured import SearchModel
 
 
@@ -105,15 +105,15 @@ class PolicySpec:
 
     @classmethod
     def from_policy(cls, policy: Any, name: str = "policy", lookahead: bool = True) -> PolicySpec:
-        """From a :class:`armsearch.search.planning.ScenarioPolicy`."""
+        """From a :class:`armsearch.search.offline.ScenarioPolicy`."""
         return cls(name, np.asarray(policy.policy.alphas), np.asarray(policy.policy.actions),
                    policy.tabular.formulation, policy.solver, float(policy.lower), float(policy.upper),
                    float(policy.seconds), lookahead)
 
     def scenario_policy(self, search: SearchModel) -> ScenarioPolicy:
-        """The :class:`~armsearch.search.planning.ScenarioPolicy` of these vectors over ``search``'s tabular form."""
+        """The :class:`~armsearch.search.offline.ScenarioPolicy` of these vectors over ``search``'s tabular form."""
         from armsearch.pomdp.policy import AlphaVectorPolicy
-        from armsearch.search.planning import ScenarioPolicy, build_tabular
+        from armsearch.search.offline import ScenarioPolicy, build_tabular
 
         tabular = build_tabular(search, self.formulation)  # type: ignore[arg-type]
         vectors = AlphaVectorPolicy(self.alphas, self.actions)

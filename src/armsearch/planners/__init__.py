@@ -17,7 +17,7 @@ from typing import Any
 
 from armsearch.planners.base import Decision, Planner
 from armsearch.planners.registry import PLANNER_NAMES, REGISTRY, planner_entry
-from armsearch.search.planning import ScenarioPolicy
+from armsearch.search.offline import ScenarioPolicy
 from armsearch.search.structured import SearchModel
 
 

@@ -18,8 +18,8 @@ from typing import Protocol
 import numpy as np
 
 from armsearch.pomdp.errors import ModelError
+from armsearch.search.offline import ScenarioPolicy
 from armsearch.search.onestep import EndValues, Successors
-from armsearch.search.planning import ScenarioPolicy
 from armsearch.search.structured import HOME
 
 #: Solvers whose alpha vectors bound V* from above (the others' vectors are values of policies).
@@ -171,7 +171,7 @@ class ModeUpperBound:
 
 class PolicyLeaf:
     """The value function max_k alpha_k . b of an offline :class:`ScenarioPolicy` (``armsearch plan``,
-    :func:`armsearch.search.planning.solve_scenario`) as a leaf value.
+    :func:`armsearch.search.offline.solve_scenario`) as a leaf value.
 
     Point-based vectors (sarsop, pbvi, perseus, exact, blind) are values of policies: a lower bound.
     QMDP and FIB vectors bound V* from above: pass such a leaf as the planner's ``upper``. The

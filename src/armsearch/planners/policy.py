@@ -1,7 +1,7 @@
 """The offline point-based policy of a scenario (from ``armsearch plan``) as a :class:`Planner`.
 
 The policy solves the tabular form of the search POMDP of Silaghi and Zheng, "POMDPs for Robotic Arm
-Search and Reach to Known Objects" (:mod:`armsearch.search.planning`); the planner acts on its alpha
+Search and Reach to Known Objects" (:mod:`armsearch.search.offline`); the planner acts on its alpha
 vectors.
 """
 
@@ -10,13 +10,13 @@ from __future__ import annotations
 import numpy as np
 
 from armsearch.planners.base import Decision
-from armsearch.search.planning import ScenarioPolicy
+from armsearch.search.offline import ScenarioPolicy
 
 
 class PolicyPlanner:
     """Acts on the offline value function of a solved scenario. Options:
 
-    * ``policy``: the :class:`ScenarioPolicy` (``armsearch plan``, :func:`armsearch.search.planning.solve_scenario`);
+    * ``policy``: the :class:`ScenarioPolicy` (``armsearch plan``, :func:`armsearch.search.offline.solve_scenario`);
       required.
     * ``lookahead``: act greedily on a one-step lookahead over the value function (True) or take the
       action of the maximal alpha vector (False); default True.

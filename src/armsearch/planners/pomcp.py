@@ -22,7 +22,7 @@ given the exact belief, so no particle filter runs between decisions). In the pa
 
 G samples s' and o with the model's T and O (inverse CDF on cumulative tables, built lazily per
 (a, s)) and pays ``outcome_rewards[a, s, s', o]`` when the model has them, else ``rewards[a, s]``.
-An episode ends when it enters a ``terminal`` state (as in :mod:`armsearch.solvers.evaluate`): the
+An episode ends when it enters a ``terminal`` state (as in :mod:`armsearch.solvers.policy_value`): the
 step that enters it is paid, nothing after.
 
 Belief-dependent rewards (rho-POMDP; ``TabularPOMDP.belief_rewards``, rho_a(b) = max_v W_av . b):
@@ -69,7 +69,7 @@ from armsearch.errors import ConfigurationError
 from armsearch.planners.base import Decision
 from armsearch.pomdp.errors import ArmsearchError
 from armsearch.pomdp.model import TabularPOMDP
-from armsearch.search.planning import FormulationChoice, build_tabular
+from armsearch.search.offline import FormulationChoice, build_tabular
 from armsearch.search.structured import SearchModel
 
 #: Rollout policy: (state index, random generator) -> action index.

@@ -50,7 +50,7 @@ from armsearch.planners.pomcp import (
 )
 from armsearch.pomdp.errors import ArmsearchError
 from armsearch.pomdp.model import TabularPOMDP
-from armsearch.search.planning import FormulationChoice, build_tabular
+from armsearch.search.offline import FormulationChoice, build_tabular
 from armsearch.search.structured import SearchModel
 
 INSTALL_HINT = "pip install armsearch[pomdp-py] (or pip install pomdp-py)"

@@ -20,7 +20,7 @@ from armsearch.errors import ArmsearchError, ConfigurationError
 
 if TYPE_CHECKING:
     from armsearch.planners.base import Planner
-    from armsearch.search.planning import ScenarioPolicy
+    from armsearch.search.offline import ScenarioPolicy
     from armsearch.search.structured import SearchModel
 
 OptionType = Literal["int", "float", "bool", "str", "object"]

@@ -493,11 +493,15 @@ class _Parser:
         self.start, self.start_line = belief, self.lines[start]
 
     # ------------------------------------------------------------------ T, O, R entries
-    def T_entry(self) -> None:  # noqa: N802 (the format's name)
-        start, n_s = self.pos, self.count("state")
-        line = self.lines[start]
+    def entry_head(self) -> tuple[int, int, Selector]:
+        """Past an entry's ``T:``/``O:``/``R:`` keyword: where the entry starts, its line and its action."""
+        start = self.pos
         self.pos += 2
-        a = self.ref("action")
+        return start, self.lines[start], self.ref("action")
+
+    def T_entry(self) -> None:  # noqa: N802 (the format's name)
+        n_s = self.count("state")
+        start, line, a = self.entry_head()
         if self.accept_colon():
             s = self.ref("state")
             if self.accept_colon():
@@ -527,10 +531,8 @@ class _Parser:
         self.T.matrix(a, rows, columns, matrix[rows, columns], line)
 
     def O_entry(self) -> None:  # noqa: N802 (the format's name)
-        start, n_s, n_z = self.pos, self.count("state"), self.count("observation")
-        line = self.lines[start]
-        self.pos += 2
-        a = self.ref("action")
+        n_s, n_z = self.count("state"), self.count("observation")
+        start, line, a = self.entry_head()
         if self.accept_colon():
             s = self.ref("state")
             if self.accept_colon():
@@ -551,10 +553,8 @@ class _Parser:
         self.O_line[_sel(a), :] = line
 
     def R_entry(self) -> None:  # noqa: N802 (the format's name)
-        start, n_s, n_z = self.pos, self.count("state"), self.count("observation")
-        line = self.lines[start]
-        self.pos += 2
-        a = self.ref("action")
+        n_s, n_z = self.count("state"), self.count("observation")
+        start, line, a = self.entry_head()
         if not self.accept_colon():
             raise self.fail(f"{self.entry_text(start)!r}: a reward entry names at least the action and the "
                             "start state ('R: a : s : s2 : z value', 'R: a : s : s2' + row, "

@@ -26,7 +26,7 @@ from armsearch.pomdp.errors import ModelError
 from armsearch.pomdp.model import TabularPOMDP
 from armsearch.pomdp.pomdpx import StateFactors, write_pomdpx
 from armsearch.search.detection import OBSERVATIONS
-from armsearch.search.planning import build_tabular
+from armsearch.search.offline import build_tabular
 from armsearch.search.structured import SearchModel
 from armsearch.search.tabular import DONE
 

@@ -52,7 +52,7 @@ from armsearch.solvers.base import (
     SolverResult,
     require_discounted,
 )
-from armsearch.solvers.evaluate import ModelSampler, update_rows
+from armsearch.solvers.policy_value import ModelSampler, update_rows
 from armsearch.solvers.qmdp_fib_blind import blind_policy, fib_values
 
 #: Beliefs are the same point when they agree after rounding to this many decimals.

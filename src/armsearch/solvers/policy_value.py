@@ -42,7 +42,7 @@ Z_95 = 1.959963984540054
 _BATCH_FLOATS = 4_000_000
 
 
-class EvaluationError(ArmsearchError, ValueError):
+class PolicyEvaluationError(ArmsearchError, ValueError):
     """A policy cannot be evaluated as asked (bad arguments, too many beliefs, discount 1)."""
 
 
@@ -168,7 +168,7 @@ def update_rows(model: TabularPOMDP, beliefs: np.ndarray, actions: np.ndarray, o
     """Bayes-update each row of ``beliefs`` with its own action and observation.
 
     With ``allowed`` (a boolean state mask) the posterior is conditioned on the next state being
-    allowed. Raises :class:`EvaluationError` if a row's observation has probability 0 (it was drawn
+    allowed. Raises :class:`PolicyEvaluationError` if a row's observation has probability 0 (it was drawn
     from the model, so that means the numbers are inconsistent, e.g. underflow).
     """
     order, bounds = sort_by_action(actions, model.n_actions)
@@ -195,7 +195,7 @@ def update_rows_sorted(model: TabularPOMDP, beliefs: np.ndarray, bounds: np.ndar
     impossible = totals <= IMPOSSIBLE_BELOW
     if np.any(impossible):
         a = int(np.searchsorted(bounds, np.flatnonzero(impossible)[0], side="right") - 1)
-        raise EvaluationError(
+        raise PolicyEvaluationError(
             f"a simulated observation after action {model.actions[a]!r} has probability 0 under the "
             "agent's belief (numerical underflow or an inconsistent model); the belief cannot be updated")
     joint /= totals[:, None]
@@ -206,7 +206,7 @@ def policy_actions(model: TabularPOMDP, policy: Policy, beliefs: np.ndarray) -> 
     """The policy's action for each row of ``beliefs``, batched for alpha-vector and batch policies."""
     if isinstance(policy, AlphaVectorPolicy):
         if policy.n_states != model.n_states:
-            raise EvaluationError(f"the policy has alpha vectors over {policy.n_states} states, the model "
+            raise PolicyEvaluationError(f"the policy has alpha vectors over {policy.n_states} states, the model "
                                   f"{model.n_states}: it was solved for another model")
         actions = policy.actions[np.argmax(beliefs @ np.ascontiguousarray(policy.alphas.T), axis=1)]
     elif isinstance(policy, BatchPolicy):
@@ -215,7 +215,7 @@ def policy_actions(model: TabularPOMDP, policy: Policy, beliefs: np.ndarray) -> 
         actions = np.fromiter((policy.action(b) for b in beliefs), dtype=np.int64, count=beliefs.shape[0])
     bad = (actions < 0) | (actions >= model.n_actions)
     if np.any(bad):
-        raise EvaluationError(f"the policy chose action index {int(actions[bad][0])}; the model has actions "
+        raise PolicyEvaluationError(f"the policy chose action index {int(actions[bad][0])}; the model has actions "
                               f"0..{model.n_actions - 1}")
     return actions
 
@@ -252,7 +252,7 @@ def default_horizon(model: TabularPOMDP) -> int:
     """
     gamma = model.discount
     if gamma >= 1.0:
-        raise EvaluationError(f"{model.name or 'the model'} has discount 1, so no horizon makes the tail of "
+        raise PolicyEvaluationError(f"{model.name or 'the model'} has discount 1, so no horizon makes the tail of "
                               "the return negligible: pass horizon=N (--horizon N)")
     low, high = reward_bounds(model)
     largest = max(abs(low), abs(high))
@@ -317,11 +317,11 @@ def monte_carlo(model: TabularPOMDP, policy: Policy, episodes: int = 1000, horiz
     required for discount 1. The same ``seed`` gives identical results.
     """
     if episodes < 2:
-        raise EvaluationError(f"monte_carlo needs at least 2 episodes for an interval, got {episodes}")
+        raise PolicyEvaluationError(f"monte_carlo needs at least 2 episodes for an interval, got {episodes}")
     if horizon is None:
         horizon = default_horizon(model)
     elif horizon < 1:
-        raise EvaluationError(f"the horizon must be at least 1 step, got {horizon}")
+        raise PolicyEvaluationError(f"the horizon must be at least 1 step, got {horizon}")
     rng = np.random.default_rng(seed)
     sampler = ModelSampler(model)
     batch = max(1, min(episodes, _BATCH_FLOATS // model.n_states))
@@ -361,14 +361,14 @@ def exact_policy_value(model: TabularPOMDP, policy: Policy, tolerance: float = 1
     system V = r + gamma P V is solved exactly (``error_bound`` 0, up to rounding and that merging).
     Otherwise the expansion stops at the depth D where gamma^D max|r| / (1 - gamma) < ``tolerance``,
     the unexpanded nodes get value 0, and ``error_bound`` is that gamma^D max|r| / (1 - gamma).
-    Raises :class:`EvaluationError` for discount 1 or when more than ``max_beliefs`` beliefs appear.
+    Raises :class:`PolicyEvaluationError` for discount 1 or when more than ``max_beliefs`` beliefs appear.
     """
     gamma = model.discount
     if gamma >= 1.0:
-        raise EvaluationError(f"exact_policy_value needs a discount below 1 ({model.name or 'the model'} has "
+        raise PolicyEvaluationError(f"exact_policy_value needs a discount below 1 ({model.name or 'the model'} has "
                               "discount 1); use monte_carlo with a horizon")
     if tolerance <= 0:
-        raise EvaluationError(f"the tolerance must be positive, got {tolerance}")
+        raise PolicyEvaluationError(f"the tolerance must be positive, got {tolerance}")
     low, high = reward_bounds(model)
     largest = max(abs(low), abs(high))
     depth_limit = truncation_depth(gamma, largest, tolerance)
@@ -407,14 +407,15 @@ class _BeliefGraph:
     probs: list[np.ndarray] = field(default_factory=list)
 
     def node(self, belief: np.ndarray, max_beliefs: int, overflow: str) -> tuple[int, bool]:
-        """The node of ``belief`` and whether it is new; raise ``EvaluationError(overflow)`` past ``max_beliefs``."""
+        """The node of ``belief`` and whether it is new; past ``max_beliefs``, raise
+        ``PolicyEvaluationError(overflow)``."""
         key = _belief_key(belief)
         found = self.index.get(key)
         if found is not None:
             return found, False
         found = len(self.nodes)
         if found >= max_beliefs:
-            raise EvaluationError(overflow)
+            raise PolicyEvaluationError(overflow)
         self.index[key] = found
         self.nodes.append(belief)
         return found, True
