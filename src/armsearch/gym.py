@@ -38,8 +38,9 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from armsearch.evaluation.episode import ModelSensor, StopReason, conclude, sample_truth
-from armsearch.search.scenario import scenario_by_name_or_path
+from armsearch.api import load
+from armsearch.errors import ConfigurationError
+from armsearch.evaluation.episode import ModelSensor, StopReason, conclude, sample_truth, snapshot_budget
 from armsearch.search.stopping import Declaration, best_declaration, rule_stop, truth_json
 from armsearch.search.structured import HOME, SearchModel
 
@@ -58,12 +59,11 @@ class SearchEnv(gymnasium.Env[Observation, np.int64]):
 
     def __init__(self, scenario: str | Path | SearchModel = "seed-box", max_snapshots: int | None = None,
                  render_mode: str | None = None) -> None:
-        self.search = (scenario if isinstance(scenario, SearchModel)
-                       else SearchModel.from_scenario(scenario_by_name_or_path(scenario)))
-        stop = self.search.scenario.stop if self.search.scenario is not None else None
-        self.max_snapshots = int(max_snapshots if max_snapshots is not None else (stop.max_snapshots if stop else 40))
+        self.search = load(scenario)
+        self.max_snapshots = snapshot_budget(self.search, max_snapshots)
         if self.max_snapshots < 1:
-            raise ValueError(f"max_snapshots must be at least 1, got {self.max_snapshots}")
+            raise ConfigurationError(f"max_snapshots must be at least 1, got {self.max_snapshots}; give "
+                                     "max_snapshots >= 1 or None (the scenario's stop.max_snapshots)")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.render_mode = render_mode

@@ -225,6 +225,14 @@ def sample_truth(search: SearchModel, rng: np.random.Generator) -> int:
     return int(rng.choice(search.n_hypotheses, p=search.prior))
 
 
+def snapshot_budget(search: SearchModel, max_snapshots: int | None = None) -> int:
+    """The attempts a search may make: ``max_snapshots``, else the scenario's ``stop.max_snapshots`` (40 for a
+    model built without a scenario)."""
+    if max_snapshots is not None:
+        return int(max_snapshots)
+    return search.scenario.stop.max_snapshots if search.scenario is not None else 40
+
+
 def run_episode(search: SearchModel, planner: Planner, sensor: Sensor, truth: int | None = None, *,
                 max_snapshots: int | None = None, on_step: Callable[[Step], None] | None = None,
                 on_fault: Callable[[Fault], None] | None = None) -> Episode:
@@ -240,8 +248,7 @@ def run_episode(search: SearchModel, planner: Planner, sensor: Sensor, truth: in
             raise ArmsearchError("run_episode: give the true hypothesis (truth=...) or a sensor with a truth "
                                  "attribute")
         truth = int(sensor.truth)  # type: ignore[attr-defined]
-    scenario = search.scenario
-    budget = max_snapshots if max_snapshots is not None else (scenario.stop.max_snapshots if scenario else 40)
+    budget = snapshot_budget(search, max_snapshots)
     started = time.perf_counter()
     planner.reset()
     belief, pose = search.prior.copy(), HOME

@@ -44,13 +44,11 @@ import pybullet as p
 import pybullet_data
 
 from armsearch.robot import geometry
-from armsearch.robot.arm import FINGERTIP_BELOW_HAND_M, REST_POSE, PandaArm
+from armsearch.robot.arm import FINGERTIP_BELOW_HAND_M, PandaArm
 from armsearch.robot.bodies import BodyPool
 from armsearch.robot.camera import EyeInHandCamera, SceneCamera
 from armsearch.robot.interfaces import CameraPose, DetectorFault, Intrinsics, RobotError
 from armsearch.robot.scene import (
-    DISTRACTOR_COLOURS,
-    DISTRACTOR_KINDS,
     SCENES,
     Distractor,
     Footprint,
@@ -60,8 +58,7 @@ from armsearch.robot.scene import (
 from armsearch.search.structured import SearchModel
 from armsearch.search.timing import Timing
 
-__all__ = ["DISTRACTOR_COLOURS", "DISTRACTOR_KINDS", "FINGERTIP_BELOW_HAND_M", "LIGHTING", "REST_POSE", "Distractor",
-           "Faults", "PybulletWorld", "WorldConfig", "WorldConfigError"]
+__all__ = ["LIGHTING", "Faults", "PybulletWorld", "WorldConfig", "WorldConfigError"]
 
 #: Lighting draws: label -> (probability, brightness scale range) applied to ambient and diffuse.
 LIGHTING: dict[str, tuple[float, tuple[float, float]]] = {
