@@ -80,8 +80,22 @@ def test_an_unknown_heuristic_planner_option_raises_a_planner_option_error() -> 
     for error in (PlannerOptionError, ConfigurationError, ArmsearchError):
         with pytest.raises(error, match=r"unknown option\(s\) min_gain .*options: min_gain_bits, min_cost"):
             make_heuristic_planner("greedy", SEARCH, min_gain=0.1)
-    with pytest.raises(ArmsearchError, match="unknown planner"):  # a name, not an option: unchanged
+    with pytest.raises(ConfigurationError, match="unknown planner 'nope'; heuristic planners: greedy"):
         make_heuristic_planner("nope", SEARCH)
+
+
+def test_every_unknown_planner_or_solver_name_raises_a_configuration_error() -> None:
+    from armsearch import api
+    from armsearch.evaluation.specs import planner_spec
+    from armsearch.planners.registry import planner_entry
+    from armsearch.solvers import make_solver
+
+    for call in (lambda: planner_entry("nope@x=1"), lambda: planner_spec("nope"), lambda: planner_spec("nope@x=1"),
+                 lambda: api.planner("nope", SEARCH), lambda: api.planner("nope@x=1", SEARCH)):
+        with pytest.raises(ConfigurationError, match=r"unknown planner 'nope(@x=1)?'; choose one of: policy"):
+            call()
+    with pytest.raises(ConfigurationError, match="unknown solver 'magic'; choose one of: sarsop"):
+        make_solver("magic")
 
 
 #: (solver factory, option, bad value, the type the option raised before).

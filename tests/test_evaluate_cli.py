@@ -20,6 +20,7 @@ from typer.testing import CliRunner
 
 from armsearch.cli import evaluate_commands
 from armsearch.cli.main import app
+from armsearch.errors import ConfigurationError
 from armsearch.evaluation.metric_plots import PLOT_FILES, empirical_cdf, success_by_budget
 from armsearch.evaluation.metrics import EpisodeRecord
 from armsearch.evaluation.montecarlo import EvaluationError, PlannerSpec, PolicySpec
@@ -282,7 +283,7 @@ def test_planner_spec_picks_a_picklable_spec_per_registry_name(search: SearchMod
             assert spec.name == f"my-{name}" and callable(spec.build(search).plan)
     with pytest.raises(EvaluationError, match="needs an offline policy"):
         planner_spec("policy")
-    with pytest.raises(EvaluationError, match="unknown planner"):
+    with pytest.raises(ConfigurationError, match="unknown planner"):
         planner_spec("nope")
 
 

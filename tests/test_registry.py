@@ -108,7 +108,7 @@ def test_a_bad_option_raises_a_configuration_error_naming_it(search: SearchModel
         parse_spec("rollout@10")
     with pytest.raises(ConfigurationError, match="option leaf takes a Python object"):
         parse_spec("lookahead@leaf=x")
-    with pytest.raises(ArmsearchError, match="unknown planner"):
+    with pytest.raises(ConfigurationError, match="unknown planner 'nope'; choose one of"):
         planner_entry("nope")
     for error in (PomcpError, ConfigurationError, ValueError):  # the old type still catches it
         with pytest.raises(error, match=r"simulations must be at least 1.*give simulations"):

@@ -141,11 +141,10 @@ def load_policy(policy: ScenarioPolicy | str | os.PathLike[str] | None, search: 
 def _make_planner(name: str, search: SearchModel, policy: ScenarioPolicy | str | os.PathLike[str] | None,
                   budget: Budget | float, formulation: str, progress: SolverProgress | None,
                   options: dict[str, Any]) -> Planner:
-    from armsearch.planners import PLANNER_NAMES, make_planner
-    from armsearch.planners.registry import parse_spec
+    from armsearch.planners import make_planner
+    from armsearch.planners.registry import parse_spec, planner_entry
 
-    if name.split("@", 1)[0].strip() not in PLANNER_NAMES:
-        raise ArmsearchError(f"unknown planner {name!r}; planners: {', '.join(PLANNER_NAMES)}")
+    planner_entry(name)  # an unknown name: a ConfigurationError listing the planners
     if "@" in name:  # rollout@wrong_penalty=10: options typed by the registry entry
         name, parsed = parse_spec(name)
         options = {**parsed, **options}

@@ -12,4 +12,26 @@ class ConfigurationError(ArmsearchError, ValueError):
     option and the fix."""
 
 
-__all__ = ["ArmsearchError", "ConfigurationError"]
+def require_at_least(owner: str, option: str, value: float | None, minimum: float, *,
+                     error: type[ConfigurationError] = ConfigurationError, none_means: str | None = None) -> None:
+    """Raise ``error`` naming ``owner``'s ``option`` and the fix unless ``value >= minimum``; with
+    ``none_means`` (what None stands for, e.g. "no limit") None is accepted too."""
+    if value is None and none_means is not None:
+        return
+    if value is None or not value >= minimum:
+        fix = f"give {option} >= {minimum:g}" + (f" or None ({none_means})" if none_means else "")
+        raise error(f"{owner}: {option} must be at least {minimum:g}, got {value}; {fix}")
+
+
+def require_positive(owner: str, option: str, value: float | None, *,
+                     error: type[ConfigurationError] = ConfigurationError, none_means: str | None = None) -> None:
+    """Raise ``error`` naming ``owner``'s ``option`` and the fix unless ``value > 0`` (None: as in
+    :func:`require_at_least`)."""
+    if value is None and none_means is not None:
+        return
+    if value is None or not value > 0:
+        fix = f"give {option} > 0" + (f" or None ({none_means})" if none_means else "")
+        raise error(f"{owner}: {option} must be positive, got {value}; {fix}")
+
+
+__all__ = ["ArmsearchError", "ConfigurationError", "require_at_least", "require_positive"]

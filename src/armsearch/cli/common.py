@@ -26,13 +26,15 @@ if TYPE_CHECKING:
     from armsearch.search.offline import ScenarioPolicy
     from armsearch.search.structured import SearchModel
 
-app = typer.Typer(
-    name="armsearch",
-    help="Plan and run the search for a known object by an eye-in-hand robotic arm, with POMDPs.",
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-)
+
+def command_group(name: str, help: str) -> typer.Typer:
+    """A Typer app of armsearch's kind: help when called bare, no shell completion, no pretty tracebacks."""
+    return typer.Typer(name=name, help=help, no_args_is_help=True, add_completion=False,
+                       pretty_exceptions_enable=False)
+
+
+app = command_group("armsearch", "Plan and run the search for a known object by an eye-in-hand robotic arm, with "
+                                 "POMDPs.")
 out = Console(highlight=False)
 err = Console(stderr=True, highlight=False)
 

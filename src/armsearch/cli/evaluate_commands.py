@@ -31,8 +31,9 @@ from armsearch.cli.common import (
     solve_policy,
     user_errors,
 )
+from armsearch.evaluation.montecarlo import check_run_counts
 from armsearch.evaluation.store import ResultStore, StoreError
-from armsearch.pomdp.errors import ArmsearchError
+from armsearch.pomdp.errors import ArmsearchError, ConfigurationError
 
 if TYPE_CHECKING:
     from armsearch.evaluation.metrics import EpisodeRecord, Interval, PlannerMetrics
@@ -87,8 +88,8 @@ def parse_planner_names(text: str) -> list[str]:
         raise ArmsearchError(f"--planners is empty; give a comma-separated list of: {', '.join(PLANNER_NAMES)}")
     unknown = [n for n in names if n.split("@", 1)[0].strip() not in PLANNER_NAMES]
     if unknown:
-        raise ArmsearchError(f"--planners: unknown planner(s) {', '.join(unknown)}; known planners: "
-                             f"{', '.join(PLANNER_NAMES)}")
+        raise ConfigurationError(f"--planners: unknown planner(s) {', '.join(unknown)}; known planners: "
+                                 f"{', '.join(PLANNER_NAMES)}")
     repeated = sorted({n for n in names if names.count(n) > 1})
     if repeated:
         raise ArmsearchError(f"--planners lists {', '.join(repeated)} more than once; give each planner once")
@@ -346,12 +347,7 @@ def evaluate(
     """Compare planners on the same simulated searches: table, lower bound, optional SQLite and plots."""
     names = parse_planner_names(planners)
     reference_name = choose_reference(names, reference)
-    if episodes < 1:
-        raise ArmsearchError(f"--episodes must be >= 1, got {episodes}")
-    if workers < 1:
-        raise ArmsearchError(f"--workers must be >= 1, got {workers}")
-    if seed < 0:
-        raise ArmsearchError(f"--seed must be >= 0 (numpy seeds are non-negative), got {seed}")
+    check_run_counts(episodes, workers, seed, flag="--", min_episodes=1)
     if max_snapshots is not None and max_snapshots < 1:
         raise ArmsearchError(f"--max-snapshots must be >= 1, got {max_snapshots}")
     if out_db is not None and out_db.is_dir():

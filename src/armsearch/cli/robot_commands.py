@@ -23,6 +23,7 @@ from armsearch.cli.common import (
     JsonOption,
     ScenarioArgument,
     check_pixels,
+    command_group,
     err,
     out,
     planner_factory,
@@ -31,13 +32,8 @@ from armsearch.cli.common import (
 )
 from armsearch.pomdp.errors import ArmsearchError
 
-calibrate_app = typer.Typer(
-    name="calibrate",
-    help="Measure the detector in the simulated world and fit the scenario's detection model.",
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-)
+calibrate_app = command_group("calibrate", "Measure the detector in the simulated world and fit the scenario's "
+                                           "detection model.")
 
 #: Backends that render pictures and run the detector on them.
 ROBOT_BACKENDS = ("pybullet",)

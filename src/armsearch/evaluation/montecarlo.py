@@ -48,6 +48,17 @@ from armsearch.search.structured import SearchModel
 ProgressCallback = Callable[[int, int], None]
 
 
+def check_run_counts(episodes: int, workers: int, seed: int, *, flag: str = "", min_episodes: int = 0) -> None:
+    """An EvaluationError unless ``episodes >= min_episodes``, ``workers >= 1`` and ``seed >= 0``; ``flag``
+    prefixes the names (``"--"`` for the command line's options)."""
+    if episodes < min_episodes:
+        raise EvaluationError(f"{flag}episodes must be >= {min_episodes}, got {episodes}")
+    if workers < 1:
+        raise EvaluationError(f"{flag}workers must be >= 1, got {workers}")
+    if seed < 0:
+        raise EvaluationError(f"{flag}seed must be >= 0 (numpy seeds are non-negative), got {seed}")
+
+
 def evaluate_planners(search: SearchModel, planner_specs: Sequence[PlannerSpecLike], episodes: int, seed: int,
                       workers: int = 1, scheduler: str | Any | None = None,
                       progress: ProgressCallback | None = None, *, max_snapshots: int | None = None,
@@ -64,12 +75,7 @@ def evaluate_planners(search: SearchModel, planner_specs: Sequence[PlannerSpecLi
     ``bound_confidence`` (default: the scenario's ``stop.confidence``); None for a drifting object, which
     the bound's argument (a fixed true hypothesis) does not cover.
     """
-    if episodes < 0:
-        raise EvaluationError(f"episodes must be >= 0, got {episodes}")
-    if workers < 1:
-        raise EvaluationError(f"workers must be >= 1, got {workers}")
-    if seed < 0:
-        raise EvaluationError(f"seed must be >= 0 (numpy seeds are non-negative), got {seed}")
+    check_run_counts(episodes, workers, seed)
     specs = tuple(planner_specs)
     if not specs:
         raise EvaluationError("no planners to evaluate")
@@ -131,4 +137,5 @@ def evaluate_planners(search: SearchModel, planner_specs: Sequence[PlannerSpecLi
 
 __all__ = ["MOTION_STREAM", "PLANNER_STREAM", "SENSOR_STREAM", "TRUTH_STREAM", "CRNSensor", "Chunk", "EvaluationError",
            "EvaluationResult", "Payload", "PlannerSpec", "PlannerSpecLike", "PolicySpec", "ProgressCallback",
-           "crn_uniform", "episode_truth", "evaluate_planners", "run_chunk", "run_crn_episode", "run_episodes"]
+           "check_run_counts", "crn_uniform", "episode_truth", "evaluate_planners", "run_chunk", "run_crn_episode",
+           "run_episodes"]

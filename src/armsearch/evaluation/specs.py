@@ -27,8 +27,8 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 
 from armsearch.evaluation.errors import EvaluationError
-from armsearch.planners import PLANNER_NAMES, REGISTRY, make_planner
-from armsearch.planners.registry import parse_spec
+from armsearch.planners import REGISTRY, make_planner
+from armsearch.planners.registry import parse_spec, planner_entry
 
 if TYPE_CHECKING:
     from armsearch.planners.base import Planner
@@ -193,14 +193,10 @@ def planner_spec(name: str, policy: ScenarioPolicy | None = None, *, label: str 
     the planners that need it, used by those that can use it and ignored by the others.
     """
     label = name if label is None else label
+    entry = planner_entry(name)
     if "@" in name:
-        if name.split("@", 1)[0].strip() not in PLANNER_NAMES:
-            raise EvaluationError(f"unknown planner {name!r}; choose among: {', '.join(PLANNER_NAMES)}")
         name, parsed = parse_spec(name)
         options = {**parsed, **options}
-    if name not in PLANNER_NAMES:
-        raise EvaluationError(f"unknown planner {name!r}; choose among: {', '.join(PLANNER_NAMES)}")
-    entry = REGISTRY[name]
     options = entry.check_options(options)
     if entry.needs_policy and policy is None:
         raise EvaluationError(f"the {name} planner needs an offline policy: give --policy or a solver budget")

@@ -46,8 +46,9 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from armsearch.errors import require_at_least, require_positive
 from armsearch.planners.base import Decision, Planner, best_viewpoint, normalized_belief
-from armsearch.pomdp.errors import ArmsearchError, ModelError, PlannerOptionError
+from armsearch.pomdp.errors import ConfigurationError, ModelError, PlannerOptionError
 from armsearch.search.folding import FoldedTable
 from armsearch.search.onestep import InformationGains, per_unit, snapshot_costs
 from armsearch.search.structured import SearchModel
@@ -90,8 +91,7 @@ class GreedyPlanner:
     name = "greedy"
 
     def __init__(self, search: SearchModel, min_gain_bits: float = 1e-6, min_cost: float = 1e-9) -> None:
-        if not min_cost > 0:
-            raise PlannerOptionError(f"greedy: min_cost must be positive, got {min_cost}; give min_cost > 0")
+        require_positive("greedy", "min_cost", min_cost, error=PlannerOptionError)
         self.search = search
         self.min_gain_bits = float(min_gain_bits)
         self.min_cost = float(min_cost)
@@ -145,8 +145,7 @@ class IndexPlanner:
     name = "index"
 
     def __init__(self, search: SearchModel, min_detection: float = 1e-12, min_cost: float = 1e-9) -> None:
-        if not min_cost > 0:
-            raise PlannerOptionError(f"index: min_cost must be positive, got {min_cost}; give min_cost > 0")
+        require_positive("index", "min_cost", min_cost, error=PlannerOptionError)
         self.search = search
         self.min_detection = float(min_detection)
         self.min_cost = float(min_cost)
@@ -205,9 +204,7 @@ class RasterPlanner:
     name = "raster"
 
     def __init__(self, search: SearchModel, min_mass: float = 1e-9, passes: int | None = None) -> None:
-        if passes is not None and passes < 1:
-            raise PlannerOptionError(f"raster: passes must be at least 1, got {passes}; give passes >= 1 or None "
-                                     "for no limit")
+        require_at_least("raster", "passes", passes, 1, error=PlannerOptionError, none_means="no limit")
         self.search = search
         self.min_mass = float(min_mass)
         self.passes = passes
@@ -390,7 +387,7 @@ def make_heuristic_planner(name: str, search: SearchModel, **options: Any) -> Pl
     try:
         factory = PLANNERS[name]
     except KeyError:
-        raise ArmsearchError(f"unknown planner {name!r}; heuristic planners: {', '.join(PLANNERS)}") from None
+        raise ConfigurationError(f"unknown planner {name!r}; heuristic planners: {', '.join(PLANNERS)}") from None
     parameters = inspect.signature(factory).parameters
     unknown = sorted(set(options) - (set(parameters) - {"search"}))
     if unknown:

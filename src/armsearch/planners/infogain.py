@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from armsearch.errors import require_at_least
 from armsearch.planners.base import Decision, best_viewpoint, normalized_belief
 from armsearch.planners.heuristics import GreedyPlanner
 from armsearch.pomdp.errors import PlannerOptionError
@@ -53,9 +54,7 @@ class InformationLookaheadPlanner:
                  candidates: int | None = DEFAULT_CANDIDATES, min_gain_bits: float = 1e-6) -> None:
         if not (np.isfinite(weight) and weight >= 0):
             raise PlannerOptionError(f"infogain: weight must be a finite number >= 0, got {weight}; give weight >= 0")
-        if candidates is not None and candidates < 1:
-            raise PlannerOptionError(f"infogain: candidates must be >= 1 per zoom level, got {candidates}; give "
-                                     "candidates >= 1 or None for all")
+        require_at_least("infogain", "candidates", candidates, 1, error=PlannerOptionError, none_means="all")
         self.search = search
         self.weight = float(weight)
         self.candidates = candidates

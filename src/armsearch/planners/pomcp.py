@@ -65,7 +65,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from armsearch.errors import ConfigurationError
+from armsearch.errors import ConfigurationError, require_at_least, require_positive
 from armsearch.planners.base import Decision
 from armsearch.pomdp.errors import ArmsearchError
 from armsearch.pomdp.model import TabularPOMDP
@@ -115,14 +115,9 @@ def check_budget(planner: str, simulations: int | None, time_s: float | None, ma
     """A Monte Carlo tree search needs simulations >= 1 or time_s > 0 (or both), and max_depth >= 1."""
     if simulations is None and time_s is None:
         raise PomcpOptionError(f"{planner} needs a budget: give simulations=N, time_s=seconds, or both")
-    if simulations is not None and simulations < 1:
-        raise PomcpOptionError(f"{planner}: simulations must be at least 1, got {simulations}; give simulations=N "
-                               "with N >= 1")
-    if time_s is not None and not time_s > 0:
-        raise PomcpOptionError(f"{planner}: time_s must be positive, got {time_s}; give time_s > 0 seconds or None")
-    if max_depth is not None and max_depth < 1:
-        raise PomcpOptionError(f"{planner}: max_depth must be at least 1, got {max_depth}; give max_depth >= 1 or "
-                               "None")
+    require_at_least(planner, "simulations", simulations, 1, error=PomcpOptionError, none_means="time_s only")
+    require_positive(planner, "time_s", time_s, error=PomcpOptionError, none_means="simulations only")
+    require_at_least(planner, "max_depth", max_depth, 1, error=PomcpOptionError, none_means="from the discount")
 
 
 # ---------------------------------------------------------------------------- belief-dependent rewards
@@ -330,8 +325,7 @@ class POMCP:
                                    "None (every node)")
         if rollout_belief not in ("propagate", "frozen"):
             raise PomcpOptionError(f"POMCP: rollout_belief must be 'propagate' or 'frozen', got {rollout_belief!r}")
-        if particles < 1:
-            raise PomcpOptionError(f"POMCP: particles must be at least 1, got {particles}; give particles >= 1")
+        require_at_least("POMCP", "particles", particles, 1, error=PomcpOptionError)
         self.model = model
         self.simulations = simulations
         self.time_s = time_s

@@ -333,11 +333,12 @@ PLANNER_NAMES: tuple[str, ...] = tuple(REGISTRY)
 
 
 def planner_entry(name: str) -> PlannerEntry:
-    """The registry entry of ``name``; an unknown name raises an ArmsearchError listing the planners."""
+    """The registry entry of ``name`` (options after an ``@`` are ignored here); an unknown name raises a
+    ConfigurationError listing the planners."""
     try:
-        return REGISTRY[name]
+        return REGISTRY[name.split("@", 1)[0].strip()]
     except KeyError:
-        raise ArmsearchError(f"unknown planner {name!r}; choose one of: {', '.join(PLANNER_NAMES)}") from None
+        raise ConfigurationError(f"unknown planner {name!r}; choose one of: {', '.join(PLANNER_NAMES)}") from None
 
 
 def parse_spec(text: str) -> tuple[str, dict[str, Any]]:

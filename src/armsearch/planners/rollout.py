@@ -43,6 +43,7 @@ from typing import Literal
 
 import numpy as np
 
+from armsearch.errors import require_at_least
 from armsearch.planners.base import TIE_TOLERANCE, Decision
 from armsearch.planners.heuristics import GreedyPlanner
 from armsearch.pomdp.errors import ModelError, PlannerOptionError
@@ -145,8 +146,7 @@ class RolloutPlanner:
         if not 0 < min_weight < 1:
             raise PlannerOptionError(f"rollout: min_weight must lie in (0, 1), got {min_weight}; give "
                                      "0 < min_weight < 1")
-        if max_nodes < 1:
-            raise PlannerOptionError(f"rollout: max_nodes must be >= 1, got {max_nodes}; give max_nodes >= 1")
+        require_at_least("rollout", "max_nodes", max_nodes, 1, error=PlannerOptionError)
         if not (np.isfinite(leaf_per_bit) and leaf_per_bit >= 0):
             raise PlannerOptionError(f"rollout: leaf_per_bit must be a finite number >= 0, got {leaf_per_bit}; give "
                                      "leaf_per_bit >= 0")
@@ -157,8 +157,7 @@ class RolloutPlanner:
         if candidates < 0:
             raise PlannerOptionError(f"rollout: candidates must be >= 0 per zoom level, got {candidates}; give "
                                      "candidates >= 0 (0: the base policy's choice only)")
-        if rollouts < 1:
-            raise PlannerOptionError(f"rollout: rollouts must be >= 1, got {rollouts}; give rollouts >= 1")
+        require_at_least("rollout", "rollouts", rollouts, 1, error=PlannerOptionError)
         scenario = search.scenario
         if horizon is None:
             horizon = scenario.stop.max_snapshots if scenario is not None else DEFAULT_HORIZON

@@ -5,7 +5,7 @@ from __future__ import annotations
 from importlib import import_module
 from typing import Any
 
-from armsearch.pomdp.errors import ArmsearchError
+from armsearch.pomdp.errors import ConfigurationError
 from armsearch.solvers.base import Budget, Progress, Solver, SolverResult
 
 #: Solver name -> "module:Class"; imported on demand so a CLI call loads only what it runs.
@@ -25,7 +25,7 @@ def make_solver(name: str, **options: Any) -> Solver:
     try:
         target = SOLVERS[name]
     except KeyError:
-        raise ArmsearchError(f"unknown solver {name!r}; choose one of: {', '.join(SOLVERS)}") from None
+        raise ConfigurationError(f"unknown solver {name!r}; choose one of: {', '.join(SOLVERS)}") from None
     module_name, class_name = target.split(":")
     return getattr(import_module(module_name), class_name)(**options)
 

@@ -41,6 +41,7 @@ from functools import cached_property
 import numpy as np
 from scipy.spatial.distance import cdist
 
+from armsearch.errors import require_at_least
 from armsearch.pomdp.model import TabularPOMDP
 from armsearch.pomdp.policy import AlphaVectorPolicy
 from armsearch.solvers.backup import Backprojection, point_backup_links
@@ -289,11 +290,8 @@ class PBVISolver:
     name = "pbvi"
 
     def __init__(self, *, max_beliefs: int = 500, backups_per_expansion: int = 10, seed: int = 0) -> None:
-        if max_beliefs < 1:
-            raise SolverOptionError(f"pbvi: max_beliefs must be at least 1, got {max_beliefs}; give max_beliefs >= 1")
-        if backups_per_expansion < 1:
-            raise SolverOptionError(f"pbvi: backups_per_expansion must be at least 1, got {backups_per_expansion}; "
-                                    "give backups_per_expansion >= 1")
+        require_at_least("pbvi", "max_beliefs", max_beliefs, 1, error=SolverOptionError)
+        require_at_least("pbvi", "backups_per_expansion", backups_per_expansion, 1, error=SolverOptionError)
         self.max_beliefs = max_beliefs
         self.backups_per_expansion = backups_per_expansion
         self.seed = seed
@@ -444,10 +442,8 @@ class PerseusSolver:
     name = "perseus"
 
     def __init__(self, *, n_beliefs: int = 1000, horizon: int = 50, seed: int = 0) -> None:
-        if n_beliefs < 1:
-            raise SolverOptionError(f"perseus: n_beliefs must be at least 1, got {n_beliefs}; give n_beliefs >= 1")
-        if horizon < 1:
-            raise SolverOptionError(f"perseus: horizon must be at least 1 step, got {horizon}; give horizon >= 1")
+        require_at_least("perseus", "n_beliefs", n_beliefs, 1, error=SolverOptionError)
+        require_at_least("perseus", "horizon", horizon, 1, error=SolverOptionError)
         self.n_beliefs = n_beliefs
         self.horizon = horizon
         self.seed = seed
