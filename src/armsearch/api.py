@@ -26,7 +26,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from armsearch.pomdp.errors import ArmsearchError
+from armsearch.pomdp.errors import ArmsearchError, ConfigurationError
 
 if TYPE_CHECKING:
     from armsearch.evaluation.episode import Episode, Fault, Sensor, Step
@@ -102,9 +102,10 @@ def as_budget(budget: Budget | float) -> Budget:
     return result
 
 
-def _check_formulation(formulation: str) -> Any:
+def check_formulation(formulation: str, option: str = "formulation") -> Any:
+    """``formulation`` if it is one of :data:`FORMULATIONS`, else a ConfigurationError naming ``option``."""
     if formulation not in FORMULATIONS:
-        raise ArmsearchError(f"formulation {formulation!r} is not one of: {', '.join(FORMULATIONS)}")
+        raise ConfigurationError(f"{option} {formulation!r} is not one of: {', '.join(FORMULATIONS)}")
     return formulation
 
 
@@ -120,7 +121,7 @@ def solve(search: SearchModel, solver: str = "sarsop", budget: Budget | float = 
     """
     from armsearch.search.offline import solve_scenario
 
-    policy, _ = solve_scenario(search, solver, as_budget(budget), _check_formulation(formulation),
+    policy, _ = solve_scenario(search, solver, as_budget(budget), check_formulation(formulation),
                                progress=progress, **solver_options)
     return policy
 

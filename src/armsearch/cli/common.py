@@ -144,18 +144,15 @@ def run_solver(model: Any, solver_name: str, budget: Budget, *, horizon: int | N
 
 
 def check_formulation(value: str) -> str:
-    from armsearch.api import FORMULATIONS
+    from armsearch.api import check_formulation as check
 
-    if value not in FORMULATIONS:
-        raise ArmsearchError(f"--formulation {value!r} is not one of: {', '.join(FORMULATIONS)}")
-    return value
+    return str(check(value, "--formulation"))
 
 
 def check_planner_name(planner_name: str) -> None:
-    from armsearch.planners import PLANNER_NAMES
+    from armsearch.planners.registry import planner_entry
 
-    if planner_name not in PLANNER_NAMES:
-        raise ArmsearchError(f"--planner {planner_name!r} is not one of: {', '.join(PLANNER_NAMES)}")
+    planner_entry(planner_name)  # an unknown name: a ConfigurationError listing the planners
 
 
 def check_pixels(pixels: int) -> int:
