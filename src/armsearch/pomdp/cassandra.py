@@ -22,15 +22,19 @@ file and the line of the entry that last wrote the row.
 Syntax errors are collected (up to ``MAX_REPORTED_ERRORS``; each faulty entry is skipped) and raised as
 one :class:`FormatError` carrying the first one's line and listing every message.
 
-``R(s, a, s', z)`` is stored as the model's ``outcome_rewards`` only when it really depends on ``s'`` or
-``z``, i.e. differs between outcomes that can happen (T(s'|s,a) O(z|s',a) > 0); otherwise the model only
-keeps ``rewards`` (A, S).
+``R(s, a, s', z)`` entries are resolved (last write wins) only on the outcomes that can happen
+(T(s'|s,a) O(z|s',a) > 0), sparsely: memory grows with the entries and nnz(T), never with A S^2 Z. The
+model keeps R(s, a) = sum_{s',z} T O R as ``rewards``; it also keeps the dense (A, S, S, Z)
+``outcome_rewards`` when R really depends on ``s'`` or ``z`` (differs between possible outcomes) and the
+table has at most ``MAX_OUTCOME_REWARD_ENTRIES`` entries. A larger such model keeps only ``rewards``, with
+a :class:`FormatWarning`: simulators then pay R(s, a), so expected returns are unchanged.
 """
 
 from __future__ import annotations
 
 import re
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -50,8 +54,11 @@ __all__ = [
 
 #: Largest |sum - 1| of a start vector or T/O row that is renormalised (with a warning) instead of refused.
 RENORMALIZE_TOLERANCE = 1e-4
-#: Largest dense R(s, a, s', z) table (A * S * S * Z entries) the reader builds for s'/z-dependent rewards.
+#: Largest dense R(s, a, s', z) table (A * S * S * Z entries) the reader keeps as ``outcome_rewards``; a larger
+#: model with s'/z-dependent rewards keeps only their expectation R(s, a) (with a :class:`FormatWarning`).
 MAX_OUTCOME_REWARD_ENTRIES = 20_000_000
+#: Outcomes (s, s', z) resolved at once when R(s, a) is accumulated from s'/z-dependent ``R:`` entries.
+REWARD_CHUNK_OUTCOMES = 1 << 18
 #: Syntax errors collected (each entry is skipped and parsing resumes) before giving up.
 MAX_REPORTED_ERRORS = 10
 
@@ -167,6 +174,101 @@ class _TransitionBuilder:
         keep = order[latest]
         keep = keep[p[keep] != 0.0]
         return sp.csr_array((p[keep], (a[keep] * n_s + s[keep], t[keep])), shape=(n_a * n_s, n_s))
+
+
+def _possible_outcomes(t_a: sp.csr_array, obs: np.ndarray,
+                       chunk: int) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """The outcomes (s, s', z) of one action with T(s'|s,a) O(z|s',a) > 0, and that probability.
+
+    ``t_a`` is T(. | ., a) (S, S) CSR, ``obs`` is O(. | ., a) (S, Z). Yields arrays ``(s, s', z, p)`` sorted by
+    ``s``, a block of observations at a time, each block of at most ``chunk`` cells (or nnz(T) when larger).
+    """
+    rows = np.repeat(np.arange(t_a.shape[0]), np.diff(t_a.indptr))
+    columns, p = t_a.indices.astype(np.int64), t_a.data
+    step = max(1, chunk // max(columns.size, 1))
+    for first in range(0, obs.shape[1], step):
+        weight = p[:, None] * obs[columns, first:first + step]
+        i, j = np.nonzero(weight > 0.0)
+        yield rows[i], columns[i], j + first, weight[i, j]
+
+
+class _OutcomeRewards:
+    """The ``R:`` entries as arrays, resolved only where an outcome can happen (later entries win).
+
+    ``_OutcomeRewards(entries, n_states, n_observations, sign).summary(transitions, observation_probs)``
+    gives R(s, a) = sum_{s', z} T(s'|s,a) O(z|s',a) R(s,a,s',z) and the highest and lowest R(s,a,s',z) over
+    the possible outcomes, each (A, S). Memory: the entries' own numbers, per action one sorted key table
+    per wildcard pattern of (s, s', z), and one chunk of outcomes; nothing of size S * S * Z.
+    """
+
+    def __init__(self, entries: list[tuple[Selector, Selector, Selector, Selector, float | np.ndarray, int]],
+                 n_states: int, n_observations: int, sign: float) -> None:
+        self.n_s, self.n_z = n_states, n_observations
+        self.coords = np.array([[-1 if x is None else x for x in e[:4]] for e in entries],
+                               dtype=np.int64).reshape(-1, 4)  # a, s, s', z; -1 is '*'
+        values = [np.asarray(e[4], dtype=float) for e in entries]
+        self.kind = np.array([v.ndim for v in values], dtype=np.int64)  # 0 one value, 1 row over z, 2 (s', z)
+        sizes = np.array([v.size for v in values], dtype=np.int64)
+        self.offset = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+        self.pool = sign * np.concatenate([v.ravel() for v in values]) + 0.0
+        # which of s, s', z an entry leaves open: bit 4 s, 2 s', 1 z (a row leaves z open, a matrix s' and z)
+        self.pattern = (self.coords[:, 1:] < 0) @ np.array([4, 2, 1])
+
+    def key(self, s: np.ndarray, t: np.ndarray, z: np.ndarray, pattern: int) -> np.ndarray:
+        """One integer per (s, s', z) with the coordinates ``pattern`` leaves open set to 0."""
+        s = np.zeros_like(s) if pattern & 4 else s
+        t = np.zeros_like(t) if pattern & 2 else t
+        z = np.zeros_like(z) if pattern & 1 else z
+        return (s * self.n_s + t) * self.n_z + z
+
+    def tables(self, a: int) -> list[tuple[int, np.ndarray, np.ndarray]]:
+        """For action ``a``, per wildcard pattern: the sorted keys its entries write and the last writer of each."""
+        mine = np.flatnonzero((self.coords[:, 0] == a) | (self.coords[:, 0] < 0))
+        out = []
+        for pattern in np.unique(self.pattern[mine]).tolist():
+            ids = mine[self.pattern[mine] == pattern]
+            keys = self.key(self.coords[ids, 1], self.coords[ids, 2], self.coords[ids, 3], pattern)
+            order = np.lexsort((ids, keys))
+            keys, ids = keys[order], ids[order]
+            last = np.ones(keys.size, dtype=bool)
+            last[:-1] = keys[1:] != keys[:-1]
+            out.append((pattern, keys[last], ids[last]))
+        return out
+
+    def values(self, tables: list[tuple[int, np.ndarray, np.ndarray]], s: np.ndarray, t: np.ndarray,
+               z: np.ndarray) -> np.ndarray:
+        """R(s, a, s', z) at the given outcomes of one action (0 where no entry writes it)."""
+        writer = np.full(s.size, -1, dtype=np.int64)
+        for pattern, keys, ids in tables:
+            key = self.key(s, t, z, pattern)
+            at = np.minimum(np.searchsorted(keys, key), keys.size - 1)
+            writer = np.where(keys[at] == key, np.maximum(writer, ids[at]), writer)  # entry order is file order
+        found = np.flatnonzero(writer >= 0)
+        e = writer[found]
+        kind, zf = self.kind[e], z[found]
+        index = self.offset[e] + np.where(kind == 1, zf, 0) + np.where(kind == 2, t[found] * self.n_z + zf, 0)
+        out = np.zeros(s.size)
+        out[found] = self.pool[index]
+        return out
+
+    def summary(self, transitions: list[sp.csr_array],
+                observation_probs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(expected, highest, lowest) R over the possible outcomes of each (a, s), each (A, S)."""
+        n_a, n_s = len(transitions), self.n_s
+        expected = np.zeros((n_a, n_s))
+        high, low = np.full((n_a, n_s), -np.inf), np.full((n_a, n_s), np.inf)
+        for a, t_a in enumerate(transitions):
+            tables = self.tables(a)
+            for s, t, z, p in _possible_outcomes(t_a, observation_probs[a], REWARD_CHUNK_OUTCOMES):
+                if not s.size:
+                    continue
+                v = self.values(tables, s, t, z)
+                expected[a] += np.bincount(s, weights=p * v, minlength=n_s)
+                starts = np.flatnonzero(np.concatenate([[True], s[1:] != s[:-1]]))
+                first = s[starts]
+                high[a, first] = np.maximum(high[a, first], np.maximum.reduceat(v, starts))
+                low[a, first] = np.minimum(low[a, first], np.minimum.reduceat(v, starts))
+        return expected, high, low
 
 
 class _Parser:
@@ -650,7 +752,11 @@ class _Parser:
 
     def rewards(self, transitions: list[sp.csr_array],
                 observation_probs: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-        """R(s, a) (A, S), and R(s, a, s', z) (A, S, S, Z) when it really depends on s' or z."""
+        """R(s, a) (A, S), and R(s, a, s', z) (A, S, S, Z) when it really depends on s' or z and fits.
+
+        s'/z-dependent entries are resolved sparsely on the possible outcomes (:class:`_OutcomeRewards`);
+        the dense table is built only for a model with at most ``MAX_OUTCOME_REWARD_ENTRIES`` entries.
+        """
         n_a, n_s, n_z = observation_probs.shape
         sign = -1.0 if self.values == "cost" else 1.0
         simple = all(t is None and z is None and np.ndim(v) == 0 for _, _, t, z, v, _ in self.R)
@@ -659,27 +765,22 @@ class _Parser:
             for a, s, _, _, v, _ in self.R:
                 rewards[_sel(a), _sel(s)] = v
             return sign * rewards + 0.0, None
+        expected, high, low = _OutcomeRewards(self.R, n_s, n_z, sign).summary(transitions, observation_probs)
+        if np.array_equal(high, low):
+            return high, None
         size = n_a * n_s * n_s * n_z
         if size > MAX_OUTCOME_REWARD_ENTRIES:
-            first = next(line for _, _, t, z, v, line in self.R
-                         if t is not None or z is not None or np.ndim(v))
-            raise FormatError(f"R: entries depend on the end state or observation, which needs a dense "
-                              f"R(s,a,s',z) table of {size} entries (A x S x S x Z); this reader builds at "
-                              f"most {MAX_OUTCOME_REWARD_ENTRIES}", source=self.source, line=first)
+            first = next(line for _, _, t, z, v, line in self.R if t is not None or z is not None or np.ndim(v))
+            self.warnings.append(
+                f"{self.source}: the R: entries (from line {first}) depend on the end state or observation; a "
+                f"dense R(s,a,s',z) would hold {size} entries (A x S x S x Z), more than "
+                f"{MAX_OUTCOME_REWARD_ENTRIES}, so the model keeps only the expected reward R(s,a): "
+                "simulators pay R(s,a), which leaves every expected return unchanged")
+            return expected, None
         table = np.zeros((n_a, n_s, n_s, n_z))
         for a, s, t, z, v, _ in self.R:
             table[_sel(a), _sel(s), _sel(t), _sel(z)] = v
         table = sign * table + 0.0
-        constant = np.empty((n_a, n_s))
-        depends = False
-        for a, t_a in enumerate(transitions):
-            possible = (t_a.toarray()[:, :, None] * observation_probs[a][None, :, :]) > 0.0
-            high = np.where(possible, table[a], -np.inf).max(axis=(1, 2))
-            low = np.where(possible, table[a], np.inf).min(axis=(1, 2))
-            depends = depends or bool(np.any(high != low))
-            constant[a] = high
-        if not depends:
-            return constant, None
         return expected_rewards(transitions, observation_probs, table), table
 
 

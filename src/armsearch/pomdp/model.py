@@ -6,7 +6,9 @@ Conventions used by every solver (index order is explicit, never implied by list
 * ``observation_probs[a]`` is dense, shape (S, Z): row ``s'`` holds O(z | s', a).
 * ``rewards[a]`` is dense, shape (S,): the expected immediate reward R(s, a).
 * ``outcome_rewards``, when a model has rewards that depend on the end state and observation, is
-  dense with shape (A, S, S, Z) holding R(s, a, s', z); ``rewards`` is then its expectation.
+  dense with shape (A, S, S, Z) holding R(s, a, s', z); ``rewards`` is then its expectation. It is
+  optional even then: R(s, a) alone fixes every expected return, so a large model (the ``.pomdp``
+  reader above ``MAX_OUTCOME_REWARD_ENTRIES``) keeps only ``rewards`` and simulators pay R(s, a).
 * ``belief_rewards``, for rho-POMDPs (Araya-Lopez, Buffet, Thomas and Charpillet 2010), holds per
   action a (V_a, S) array of vectors: the immediate reward of action a at belief b is then
   ``rewards[a] . b + max_v belief_rewards[a][v] . b``, a convex piecewise-linear function of b (the
