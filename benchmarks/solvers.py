@@ -1,11 +1,22 @@
-"""Solver benchmark: our SARSOP-style solver against the reference bounds of APPL SARSOP.
+"""Solver benchmark (issue 14): our SARSOP-style solver against APPL SARSOP's ``pomdpsol``, in the same run.
 
-For each problem in ``../shared/benchmarks/pomdp/REFERENCE.tsv`` it prints our bracket on V(b0),
-whether it overlaps the reference bracket, the seconds our lower bound took to come within 1% of
-the reference lower bound, and, when an APPL ``pomdpsol`` binary is on PATH, its time to the same
-point on the same file in this same run, with the ratio ours / theirs.
+Two sets of problems, each solver run once per problem, one after the other on the same file:
 
-    python benchmarks/solvers.py [--only hallway,tiger] [--budget-scale 1.0] [--json out.json]
+* closing: the ``REFERENCE.tsv`` rows that APPL closes within 60 s (``converged=yes``). The target
+  gap is 1e-3 x max(1, |LB|), LB the reference lower bound on V(b0) (so absolute 1e-3 where
+  |V(b0)| <= 1, relative 1e-3 above). It prints each solver's seconds until its gap at b0 first reached
+  the target, the ratio ours / APPL's (both floored at 0.01 s, APPL's table resolution) and the
+  worst ratio. Ours runs with ``Budget(time_s=BUDGET, precision=target)``, APPL with
+  ``--timeout BUDGET --precision 1e-3``.
+* hard: the rows APPL does not close (hallway, network, aloha.10) and the generated RockSample(5,5),
+  RockSample(7,8), Tag and the 2,048-state maze (written to temporary ``.pomdp`` files for APPL):
+  both solvers' bounds at 10 s and at BUDGET s, read from the progress histories of one run each.
+
+APPL's times are the Time column of its progress table (after its loading and initialisation,
+which are reported apart); ours are from the start of ``solve`` (bound initialisation included).
+A gap-against-time plot per problem goes to ``out/bench/solvers/<problem>.png``. Nothing asserts.
+
+    python benchmarks/solvers.py [--only tiger,tag] [--set closing|hard|all] [--budget 60] [--json out.json]
 """
 
 from __future__ import annotations
@@ -20,136 +31,312 @@ import sys
 import tempfile
 import time
 import warnings
-from dataclasses import asdict, dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
 from rich.console import Console
 from rich.table import Table
 
-from armsearch.pomdp.cassandra import read_pomdp
-from armsearch.solvers.base import Budget, Progress
+from armsearch.pomdp.cassandra import read_pomdp, write_pomdp
+from armsearch.pomdp.maze import Maze
+from armsearch.pomdp.model import TabularPOMDP
+from armsearch.pomdp.problems import rock_sample, tag
+from armsearch.solvers.base import Budget
 from armsearch.solvers.sarsop import SARSOPSolver
 
-BENCHMARKS = Path(__file__).resolve().parents[1].parent / "shared" / "benchmarks" / "pomdp"
-TOLERANCE = 1e-3
+ROOT = Path(__file__).resolve().parents[1]
+BENCHMARKS = ROOT.parent / "shared" / "benchmarks" / "pomdp"
+APPL_FALLBACK = ROOT.parent / "shared" / "tools" / "appl" / "pomdpsol"
+OUT = ROOT / "out" / "bench" / "solvers"
+PRECISION = 1e-3
+#: The resolution of APPL's Time column; both solvers' times are floored at it for the ratio.
+TIME_FLOOR = 0.01
+#: The REFERENCE.tsv rows APPL does not close in 60 s that the hard set takes.
+HARD_FILES = ("hallway.POMDP", "network.POMDP", "aloha.10.POMDP")
 
 
 @dataclass
-class Row:
-    problem: str
-    ref_lower: float
-    ref_upper: float
-    lower: float
-    upper: float
-    seconds: float
-    budget_s: float
-    seconds_to_1pct: float | None
-    overlaps: bool
-    appl_seconds_to_1pct: float | None = None
+class Trace:
+    """One solver's run on one problem: (seconds, lower, upper) points as its progress reported them."""
+
+    solver: str
+    points: list[tuple[float, float, float]] = field(default_factory=list)
+    wall_s: float = math.nan
+    note: str = ""
+
+    def time_to(self, gap: float) -> float | None:
+        """The first reported time with upper - lower <= gap, or None."""
+        return next((t for t, lo, up in self.points if up - lo <= gap), None)
+
+    def at(self, seconds: float) -> tuple[float, float] | None:
+        """The bounds last reported at or before ``seconds`` (the last ones when the run ended earlier)."""
+        before = [(lo, up) for t, lo, up in self.points if t <= seconds]
+        return before[-1] if before else None
+
+
+@dataclass
+class Problem:
+    """A benchmark problem: its set, our model's loader, the file APPL reads (or a writer of one)."""
+
+    name: str
+    kind: str  # "closing" or "hard"
+    load: Callable[[], TabularPOMDP]
+    path: Path | None = None
+    write: Callable[[Path], None] | None = None
+    reference: float | None = None  # APPL's reference lower bound on V(b0)
 
     @property
-    def ratio(self) -> float | None:
-        if self.seconds_to_1pct is None or not self.appl_seconds_to_1pct:
-            return None
-        return self.seconds_to_1pct / self.appl_seconds_to_1pct
+    def target(self) -> float:
+        return PRECISION * max(1.0, abs(self.reference)) if self.reference is not None else PRECISION
 
 
+@dataclass
+class Outcome:
+    problem: Problem
+    n_states: int
+    ours: Trace
+    appl: Trace | None
+
+    def row(self) -> dict[str, object]:
+        ours_t = self.ours.time_to(self.problem.target)
+        appl_t = self.appl.time_to(self.problem.target) if self.appl else None
+        ratio = (max(ours_t, TIME_FLOOR) / max(appl_t, TIME_FLOOR)
+                 if ours_t is not None and appl_t is not None else None)
+        return {"problem": self.problem.name, "set": self.problem.kind, "states": self.n_states,
+                "reference_lb": self.problem.reference, "target_gap": self.problem.target,
+                "ours_s_to_target": ours_t, "appl_s_to_target": appl_t, "ratio": ratio,
+                "ours": _trace_json(self.ours), "appl": _trace_json(self.appl) if self.appl else None}
+
+
+def _trace_json(trace: Trace, keep: int = 400) -> dict[str, object]:
+    step = max(1, len(trace.points) // keep)
+    points = trace.points[::step]
+    if trace.points and points[-1] != trace.points[-1]:
+        points.append(trace.points[-1])
+    return {"solver": trace.solver, "wall_s": trace.wall_s, "note": trace.note, "points": points}
+
+
+# ---------------------------------------------------------------------------------------------- problems
 def read_reference(path: Path) -> list[dict[str, str]]:
     lines = [line for line in path.read_text().splitlines() if line and not line.startswith("#")]
     header = lines[0].split("\t")
     return [dict(zip(header, line.split("\t"), strict=True)) for line in lines[1:]]
 
 
-def within_one_percent(lower: float, reference: float) -> bool:
-    return lower >= reference - 0.01 * abs(reference)
-
-
-def brackets_overlap(lower: float, upper: float, ref_lower: float, ref_upper: float) -> bool:
-    slack = TOLERANCE * max(1.0, abs(ref_lower), abs(ref_upper))
-    return lower <= ref_upper + slack and upper >= ref_lower - slack
-
-
-def first_time_within(history: list[Progress], reference: float) -> float | None:
-    return next((p.seconds for p in history if within_one_percent(p.lower, reference)), None)
-
-
-def run_ours(path: Path, budget_s: float, ref_lower: float, ref_upper: float) -> Row:
+def _quiet_read(path: Path) -> TabularPOMDP:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        model = read_pomdp(path)
-    result = SARSOPSolver().solve(model, Budget(time_s=budget_s, precision=TOLERANCE))
-    return Row(path.name, ref_lower, ref_upper, result.lower, result.upper, result.seconds, budget_s,
-               first_time_within(result.history, ref_lower),
-               brackets_overlap(result.lower, result.upper, ref_lower, ref_upper))
+        return read_pomdp(path)
 
 
-APPL_ROW = re.compile(r"^\s*([\d.]+)\s+\d+\s+\d+\s+(-?[\d.eE+-]+)\s+(-?[\d.eE+-]+)")
+def _writer(build: Callable[[], TabularPOMDP]) -> Callable[[Path], None]:
+    def write(path: Path) -> None:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the terminal mask is not part of the format: absorbing states stay
+            write_pomdp(build(), path)
+    return write
 
 
-def run_appl(binary: str, path: Path, budget_s: float, ref_lower: float) -> float | None:
-    """APPL's seconds until its lower bound is within 1% of the reference (parsed from its progress table)."""
+def problems(console: Console) -> list[Problem]:
+    """The closing set and the hard set; the corpus rows only when the corpus folder is present."""
+    found: list[Problem] = []
+    if BENCHMARKS.is_dir():
+        for row in read_reference(BENCHMARKS / "REFERENCE.tsv"):
+            path = BENCHMARKS / "valid" / row["file"]
+            kind = "closing" if row["converged"] == "yes" else "hard" if row["file"] in HARD_FILES else ""
+            if kind:
+                found.append(Problem(row["file"], kind, lambda p=path: _quiet_read(p), path=path,
+                                     reference=float(row["LB"])))
+    else:
+        console.print(f"[yellow]{BENCHMARKS} is absent: the closing set and the corpus' hard problems are "
+                      "skipped; running the generated problems only[/]")
+    generated: list[tuple[str, Callable[[], TabularPOMDP]]] = [
+        ("RockSample_5_5", lambda: rock_sample(5, 5)), ("RockSample_7_8", lambda: rock_sample(7, 8)),
+        ("Tag", tag)]
+    found += [Problem(name, "hard", build, write=_writer(build)) for name, build in generated]
+    found.append(Problem("maze_48x48", "hard", lambda: Maze().model(), write=lambda p: Maze().write(p)))
+    return found
+
+
+def _wanted(problem: Problem, only: set[str] | None, which: str) -> bool:
+    if which != "all" and problem.kind != which:
+        return False
+    return only is None or problem.name in only or problem.name.split(".")[0] in only
+
+
+# ---------------------------------------------------------------------------------------------- runs
+def run_ours(model: TabularPOMDP, budget_s: float, target: float) -> Trace:
+    """Our solver with ``Budget(time_s=budget_s, precision=target)``, its progress reported every 0.01 s."""
+    started = time.perf_counter()
+    result = SARSOPSolver(report_interval=TIME_FLOOR).solve(model, Budget(time_s=budget_s, precision=target))
+    trace = Trace("ours", [(p.seconds, p.lower, p.upper) for p in result.history], time.perf_counter() - started)
+    trace.note = f"{int(result.stats.get('backups', 0))} backups, {int(result.stats.get('alphas', 0))} alphas"
+    return trace
+
+
+APPL_ROW = re.compile(r"^\s*([\d.]+)\s+\d+\s+\d+\s+(-?[\d.eE+-]+)\s+(-?[\d.eE+-]+)\s+(-?[\d.eE+-]+)\s+\d+\s+\d+\s*$")
+APPL_SETUP = re.compile(r"(loading|initialization) time\s*:\s*([\d.]+)s")
+
+
+def parse_appl(stdout: str) -> tuple[list[tuple[float, float, float]], str]:
+    """APPL's progress table as (time, LBound, UBound) rows, and its loading/initialisation times."""
+    points = [(float(m.group(1)), float(m.group(2)), float(m.group(3)))
+              for m in map(APPL_ROW.match, stdout.splitlines()) if m]
+    setup = ", ".join(f"{what} {seconds} s" for what, seconds in APPL_SETUP.findall(stdout))
+    return points, setup
+
+
+def run_appl(binary: str, path: Path, budget_s: float) -> Trace:
+    """``pomdpsol --timeout budget_s --precision 1e-3`` on ``path``; its table parsed into a Trace."""
     with tempfile.TemporaryDirectory() as tmp:
-        command = [binary, str(path), "--timeout", str(budget_s), "--precision", str(TOLERANCE),
-                   "-o", str(Path(tmp) / "out.policy")]
+        command = [binary, "--timeout", f"{budget_s:g}", "--precision", f"{PRECISION:g}",
+                   "--output", str(Path(tmp) / "out.policy"), str(path)]
+        started = time.perf_counter()
         try:
-            completed = subprocess.run(command, capture_output=True, text=True, timeout=budget_s * 3 + 30)
-        except (subprocess.TimeoutExpired, OSError):
-            return None
-    for line in completed.stdout.splitlines():
-        match = APPL_ROW.match(line)
-        if match and within_one_percent(float(match.group(2)), ref_lower):
-            return float(match.group(1))
-    return None
+            completed = subprocess.run(command, capture_output=True, text=True, cwd=tmp,
+                                       timeout=2 * budget_s + 300)
+        except subprocess.TimeoutExpired:
+            return Trace("APPL", [], time.perf_counter() - started, "killed: no end within 2 x budget + 300 s")
+        points, setup = parse_appl(completed.stdout)
+        note = setup if completed.returncode == 0 else f"exit {completed.returncode}; {setup}"
+        if not points:
+            note += "; no progress rows: " + (completed.stderr or completed.stdout)[-200:].replace("\n", " ")
+        return Trace("APPL", points, time.perf_counter() - started, note)
+
+
+def find_appl() -> str | None:
+    """pomdpsol on PATH, else at ../shared/tools/appl/pomdpsol, else None."""
+    on_path = shutil.which("pomdpsol")
+    if on_path:
+        return on_path
+    return str(APPL_FALLBACK) if APPL_FALLBACK.is_file() else None
+
+
+def run_problem(problem: Problem, appl: str | None, budget_s: float, console: Console) -> Outcome:
+    started = time.perf_counter()
+    model = problem.load()
+    console.print(f"[bold]{problem.name}[/] ({model.n_states} states, {model.n_actions} actions, "
+                  f"{model.n_observations} observations) built in {time.perf_counter() - started:.2f} s; "
+                  f"target gap {problem.target:.3g}")
+    ours = run_ours(model, budget_s, problem.target)
+    last = ours.points[-1] if ours.points else (math.nan,) * 3
+    console.print(f"  ours: [{last[1]:.6g}, {last[2]:.6g}] at {last[0]:.2f} s ({ours.note})")
+    trace = None
+    if appl:
+        with tempfile.TemporaryDirectory() as tmp:
+            path = problem.path
+            if path is None and problem.write is not None:
+                path = Path(tmp) / f"{problem.name}.pomdp"
+                problem.write(path)
+            trace = run_appl(appl, path, budget_s)
+        end = trace.points[-1] if trace.points else (math.nan,) * 3
+        console.print(f"  APPL: [{end[1]:.6g}, {end[2]:.6g}] at {end[0]:.2f} s ({trace.note})")
+    return Outcome(problem, model.n_states, ours, trace)
+
+
+# ---------------------------------------------------------------------------------------------- report
+def _f(value: float | None, digits: str = ".4g") -> str:
+    return "—" if value is None or not math.isfinite(value) else format(value, digits)
+
+
+def closing_table(outcomes: list[Outcome], budget_s: float) -> Table:
+    table = Table(title=f"Time to the target gap on V(b0) (1e-3 x max(1, |LB|)), budget {budget_s:g} s each")
+    for column in ("problem", "states", "target gap", "ours s", "APPL s", "ours / APPL", "our [L, U]",
+                   "APPL [L, U]"):
+        table.add_column(column, justify="right")
+    for o in outcomes:
+        row = o.row()
+        ours_end = o.ours.points[-1] if o.ours.points else None
+        appl_end = o.appl.points[-1] if o.appl and o.appl.points else None
+        ours_t = row["ours_s_to_target"]
+        table.add_row(o.problem.name, str(o.n_states), _f(o.problem.target, ".3g"),
+                      _f(ours_t, ".3f") if ours_t is not None else "[red]not reached[/]",
+                      _f(row["appl_s_to_target"], ".3f"), _f(row["ratio"], ".2f"),
+                      f"[{ours_end[1]:.6g}, {ours_end[2]:.6g}]" if ours_end else "—",
+                      f"[{appl_end[1]:.6g}, {appl_end[2]:.6g}]" if appl_end else "—")
+    return table
+
+
+def hard_table(outcomes: list[Outcome], checkpoints: tuple[float, ...]) -> Table:
+    table = Table(title="Bounds on V(b0) at " + " and ".join(f"{c:g} s" for c in checkpoints))
+    table.add_column("problem")
+    table.add_column("states", justify="right")
+    for c in checkpoints:
+        for who in ("ours", "APPL"):
+            table.add_column(f"{who} {c:g} s [L, U]", justify="right")
+    for o in outcomes:
+        cells = [o.problem.name, str(o.n_states)]
+        for c in checkpoints:
+            for trace in (o.ours, o.appl):
+                bounds = trace.at(c) if trace else None
+                cells.append(f"[{bounds[0]:.5g}, {bounds[1]:.5g}] gap {bounds[1] - bounds[0]:.3g}" if bounds else "—")
+        table.add_row(*cells)
+    return table
+
+
+def plot(outcome: Outcome, out_dir: Path) -> Path:
+    """Gap against time, log-log, ours and APPL's, with the target gap dashed."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for trace, style in ((outcome.ours, "-"), (outcome.appl, "--")):
+        if trace and trace.points:
+            t = [max(p[0], TIME_FLOOR) for p in trace.points]
+            gap = [max(p[2] - p[1], 1e-9) for p in trace.points]
+            ax.step(t, gap, style, where="post", label=trace.solver)
+    ax.axhline(outcome.problem.target, color="grey", linestyle=":", label="target gap")
+    ax.set(xscale="log", yscale="log", xlabel="seconds", ylabel="upper - lower at b0", title=outcome.problem.name)
+    ax.legend()
+    fig.tight_layout()
+    path = out_dir / f"{outcome.problem.name}.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def print_summary(console: Console, closing: list[Outcome]) -> None:
+    ratios = [(o.row()["ratio"], o.problem.name) for o in closing if o.row()["ratio"] is not None]
+    missing = [o.problem.name for o in closing if o.row()["ratio"] is None]
+    if ratios:
+        worst = max(ratios)
+        console.print(f"worst ratio ours / APPL: {worst[0]:.2f} ({worst[1]}); over {len(ratios)} problems")
+    if missing:
+        console.print(f"no ratio (one side did not reach the target gap): {', '.join(missing)}")
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--only", help="comma-separated file stems or names to run")
-    parser.add_argument("--budget-scale", type=float, default=1.0, help="multiply every file's budget")
-    parser.add_argument("--json", type=Path, help="also write the rows as JSON")
+    parser.add_argument("--only", help="comma-separated problem names or file stems (tiger, RockSample_7_8, Tag, ...)")
+    parser.add_argument("--set", choices=("closing", "hard", "all"), default="all", help="which set to run")
+    parser.add_argument("--budget", type=float, default=60.0, help="seconds per solver and problem (default 60)")
+    parser.add_argument("--json", type=Path, help="also write the rows and progress traces as JSON")
     args = parser.parse_args()
-    console = Console(width=160)
-    if not BENCHMARKS.is_dir():
-        console.print(f"[yellow]{BENCHMARKS} is not present; nothing to benchmark[/]")
-        return 0
-    wanted = set(args.only.split(",")) if args.only else None
-    appl = shutil.which("pomdpsol")
-    console.print(f"APPL pomdpsol: {appl or 'not on PATH (ratios not measured)'}")
-    rows: list[Row] = []
-    for reference in read_reference(BENCHMARKS / "REFERENCE.tsv"):
-        name = reference["file"]
-        if wanted and name not in wanted and name.split(".")[0] not in wanted:
-            continue
-        budget = float(reference["budget_s"]) * args.budget_scale
-        ref_lower, ref_upper = float(reference["LB"]), float(reference["UB"])
-        started = time.perf_counter()
-        row = run_ours(BENCHMARKS / "valid" / name, budget, ref_lower, ref_upper)
-        if appl:
-            row.appl_seconds_to_1pct = run_appl(appl, BENCHMARKS / "valid" / name, budget, ref_lower)
-        rows.append(row)
-        console.print(f"  {name}: [{row.lower:.6g}, {row.upper:.6g}] in {time.perf_counter() - started:.1f} s")
-    table = Table(title="SARSOP-style solver against APPL SARSOP's reference bounds on V(b0)")
-    for column in ("problem", "ref LB", "ref UB", "our lower", "our upper", "overlap", "budget s",
-                   "ours to 1% s", "APPL to 1% s", "ratio"):
-        table.add_column(column, justify="right")
-
-    def fmt(value: float | None, digits: str = ".4g") -> str:
-        return "—" if value is None or (isinstance(value, float) and not math.isfinite(value)) else format(
-            value, digits)
-
-    for row in rows:
-        table.add_row(row.problem, fmt(row.ref_lower, ".6g"), fmt(row.ref_upper, ".6g"), fmt(row.lower, ".6g"),
-                      fmt(row.upper, ".6g"), "yes" if row.overlaps else "[red]NO[/]", fmt(row.budget_s, ".0f"),
-                      fmt(row.seconds_to_1pct, ".3f") if row.seconds_to_1pct is not None else "[red]not reached[/]",
-                      fmt(row.appl_seconds_to_1pct, ".3f"), fmt(row.ratio, ".2f"))
-    console.print(table)
-    reached = sum(r.seconds_to_1pct is not None for r in rows)
-    overlapping = sum(r.overlaps for r in rows)
-    console.print(f"{overlapping}/{len(rows)} brackets overlap the reference; "
-                  f"{reached}/{len(rows)} lower bounds reached 1% of the reference within budget")
+    console = Console(width=200)
+    appl = find_appl()
+    console.print(f"APPL pomdpsol: {appl}" if appl else
+                  f"[yellow]APPL pomdpsol is not on PATH nor at {APPL_FALLBACK}: running ours only[/]")
+    only = set(args.only.split(",")) if args.only else None
+    chosen = [p for p in problems(console) if _wanted(p, only, args.set)]
+    OUT.mkdir(parents=True, exist_ok=True)
+    outcomes = []
+    for problem in chosen:
+        outcome = run_problem(problem, appl, args.budget, console)
+        plot(outcome, OUT)
+        outcomes.append(outcome)
+    closing = [o for o in outcomes if o.problem.kind == "closing"]
+    hard = [o for o in outcomes if o.problem.kind == "hard"]
+    if closing:
+        console.print(closing_table(closing, args.budget))
+        print_summary(console, closing)
+    if hard:
+        console.print(hard_table(hard, tuple(sorted({min(10.0, args.budget), args.budget}))))
+    console.print(f"plots in {OUT}")
     if args.json:
-        args.json.write_text(json.dumps([asdict(r) | {"ratio": r.ratio} for r in rows], indent=2))
-    return 0 if reached == overlapping == len(rows) else 1
+        args.json.write_text(json.dumps([o.row() for o in outcomes], indent=1))
+    return 0
 
 
 if __name__ == "__main__":

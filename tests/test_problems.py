@@ -1,4 +1,4 @@
-"""The classic problem generators: RockSample and the 4x3 grid, checked against the reference files."""
+"""The problem generators: RockSample, the 4x3 grid, Tag and the large maze (some checked against reference files)."""
 
 from __future__ import annotations
 
@@ -11,12 +11,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from armsearch.pomdp.cassandra import parse_pomdp
 from armsearch.pomdp.errors import ModelError
 from armsearch.pomdp.problems import (
     ROCK_SAMPLE_4_4_ROCKS,
+    ROCK_SAMPLE_7_8_ROCKS,
+    TAG_CELLS,
     ZMDP_HALF_EFFICIENCY_DISTANCE,
+    Maze,
     grid_navigation,
+    maze_navigation,
     rock_sample,
+    tag,
 )
 
 ROCK_ACTIONS_ZMDP = ("amn", "ame", "ams", "amw", "ac0", "ac1", "ac2", "ac3", "as")
@@ -308,3 +314,166 @@ def test_grid_navigation_rejects_bad_layouts() -> None:
         grid_navigation(4, 4, cassandra_quirk=True)
     with pytest.raises(ModelError, match="move_accuracy"):
         grid_navigation(move_accuracy=1.5)
+
+
+# ---------------------------------------------------------------------------------------------- larger RockSamples
+@pytest.mark.parametrize(("n", "k", "name"), [(5, 5, "RockSample_5_5_seed0"), (7, 8, "RockSample_7_8")])
+def test_larger_rock_samples_build_sparse_and_deterministic(n: int, k: int, name: str) -> None:
+    m = rock_sample(n, k)
+    assert (m.n_states, m.n_actions, m.n_observations) == (n * n * 2**k + 1, 4 + k + 1, 2)
+    assert m.name == name
+    assert all(t.nnz == m.n_states for t in m.transitions)  # one successor per state and action
+    assert m.initial_belief.sum() == pytest.approx(1.0) and np.count_nonzero(m.initial_belief) == 2**k
+
+
+def test_rock_sample_7_8_has_12545_states_and_the_standard_layout() -> None:
+    m = rock_sample(7, 8)
+    assert m.n_states == 12_545
+    sample = m.action_index("sample")
+    rewarded = {m.states[s][:5] for s in np.flatnonzero(m.rewards[sample] == 10.0)}
+    assert rewarded == {f"x{x}_y{y}" for x, y in ROCK_SAMPLE_7_8_ROCKS}
+    assert {m.states[s][:5] for s in np.flatnonzero(m.initial_belief)} == {"x0_y3"}
+
+
+# ---------------------------------------------------------------------------------------------- Tag
+def _tag_state(robot: tuple[int, int], opponent: tuple[int, int] | None) -> str:
+    r = TAG_CELLS.index(robot)
+    return f"r{r}_tagged" if opponent is None else f"r{r}_o{TAG_CELLS.index(opponent)}"
+
+
+def _tag_row(m, state: str, action: str) -> dict[str, float]:
+    row = m.transitions[m.action_index(action)][[m.state_index(state)]].toarray().ravel()
+    return {m.states[t]: float(row[t]) for t in np.flatnonzero(row)}
+
+
+def test_tag_has_pineaus_sizes() -> None:
+    m = tag()
+    assert len(TAG_CELLS) == 29 and len(set(TAG_CELLS)) == 29
+    assert (m.n_states, m.n_actions, m.n_observations) == (870, 5, 30)
+    assert m.actions == ("north", "south", "east", "west", "tag")
+    assert m.observations[-1] == "seen" and m.discount == 0.95
+    assert np.count_nonzero(m.initial_belief) == 29 * 29
+    np.testing.assert_allclose(m.initial_belief[m.initial_belief > 0], 1 / 841)
+    assert m.terminal is not None and int(m.terminal.sum()) == 29
+
+
+def test_tag_opponent_runs_away_and_walls_keep_it() -> None:
+    m = tag()
+    # robot at (0, 0), opponent in the east corner (9, 0): east is a wall, south the edge, north is open
+    assert _tag_row(m, _tag_state((0, 0), (9, 0)), "north") == pytest.approx(
+        {_tag_state((0, 1), (9, 0)): 0.8, _tag_state((0, 1), (9, 1)): 0.2})
+    # robot below the opponent at (6, 3): north 0.2 + 0.2 (same column: east and west share the x half)
+    row = _tag_row(m, _tag_state((6, 1), (6, 3)), "east")
+    assert row == pytest.approx({_tag_state((7, 1), (6, 4)): 0.4, _tag_state((7, 1), (5, 3)): 0.2,
+                                 _tag_state((7, 1), (7, 3)): 0.2, _tag_state((7, 1), (6, 3)): 0.2})
+
+
+def test_tag_rewards_and_the_tagged_states() -> None:
+    m = tag()
+    here, apart = _tag_state((6, 2), (6, 2)), _tag_state((6, 2), (7, 2))
+    assert _tag_row(m, here, "tag") == {_tag_state((6, 2), None): 1.0}
+    assert m.rewards[m.action_index("tag"), m.state_index(here)] == 10.0
+    assert m.rewards[m.action_index("tag"), m.state_index(apart)] == -10.0
+    assert m.rewards[m.action_index("west"), m.state_index(apart)] == -1.0
+    tagged = _tag_state((3, 1), None)
+    for action in m.actions:
+        assert _tag_row(m, tagged, action) == {tagged: 1.0}
+        assert m.rewards[m.action_index(action), m.state_index(tagged)] == 0.0
+    o = m.observation_probs[0]
+    assert o[m.state_index(here), m.observation_index("seen")] == 1.0
+    assert o[m.state_index(apart), m.observation_index(f"at{TAG_CELLS.index((6, 2))}")] == 1.0
+
+
+@settings(max_examples=40, deadline=None)
+@given(robot=st.integers(0, 28), opponent=st.integers(0, 28), action=st.integers(0, 4),
+       move_away=st.sampled_from([0.0, 0.5, 0.8, 1.0]))
+def test_tag_opponent_never_comes_closer(robot: int, opponent: int, action: int, move_away: float) -> None:
+    m = tag(move_away=move_away)
+    state = f"r{robot}_o{opponent}"
+    row = _tag_row(m, state, m.actions[action])
+    assert sum(row.values()) == pytest.approx(1.0)
+    if action == 4 and robot == opponent:
+        return
+    (rx, ry), (ox, oy) = TAG_CELLS[robot], TAG_CELLS[opponent]
+    stay = 0.0
+    for name, p in row.items():
+        o2 = int(name.split("_o")[1])
+        nx, ny = TAG_CELLS[o2]
+        assert abs(nx - ox) + abs(ny - oy) <= 1
+        assert abs(nx - rx) >= abs(ox - rx) and abs(ny - ry) >= abs(oy - ry)
+        stay += p if o2 == opponent else 0.0
+    assert stay >= 1.0 - move_away - 1e-12
+
+
+# ---------------------------------------------------------------------------------------------- maze
+def test_maze_default_has_2048_states() -> None:
+    m = maze_navigation()
+    assert (m.n_states, m.n_actions, m.n_observations) == (2048, 4, 16)
+    assert m.actions == ("north", "east", "south", "west") and m.observations[0] == "w0000"
+    assert m.name == "maze_48x48" and m.terminal is not None and int(m.terminal.sum()) == 2
+    assert "r1_c1" not in m.states and "r47_c47" in m.states
+    np.testing.assert_allclose(m.initial_belief[~m.terminal], 1 / 2046)
+
+
+def test_maze_rewards_are_paid_on_entering_the_goal_or_the_trap() -> None:
+    m = maze_navigation()
+    east = m.action_index("east")
+    # west of the goal (47, 47): east enters it with 0.8; north is a pillar (46, 46) and south the edge
+    assert m.rewards[east, m.state_index("r47_c46")] == pytest.approx(0.8)
+    # below the trap (0, 47): north enters it with 0.8
+    assert m.rewards[m.action_index("north"), m.state_index("r1_c47")] == pytest.approx(-0.8)
+    for exit_state in ("r47_c47", "r0_c47"):
+        s = m.state_index(exit_state)
+        assert all(t[[s]].toarray().ravel()[s] == 1.0 for t in m.transitions)
+        assert np.all(m.rewards[:, s] == 0.0)
+    assert np.count_nonzero(m.rewards) == 12  # each corner exit: two neighbours, three moves that can slip in
+
+
+def test_maze_observations_read_the_walls() -> None:
+    m = Maze(6, 6, wall_noise=0.0).model()
+    o = m.observation_probs[0]
+    assert m.observations[int(np.argmax(o[m.state_index("r0_c0")]))] == "w1001"  # north and west edges
+    assert m.observations[int(np.argmax(o[m.state_index("r0_c1")]))] == "w1010"  # north edge, pillar below
+    noisy = Maze(6, 6, wall_noise=0.1).model().observation_probs[0, m.state_index("r0_c0")]
+    assert noisy[m.observation_index("w1001")] == pytest.approx(0.9**4)
+    assert noisy[m.observation_index("w0110")] == pytest.approx(0.1**4)
+
+
+def test_maze_text_has_end_state_rewards_that_read_back_as_the_model() -> None:
+    maze = Maze(6, 6, step_reward=-0.04)
+    text = maze.pomdp_text()
+    assert "R: east : r5_c4 : r5_c5 : * 0.96" in text
+    f, m = parse_pomdp(text), maze.model()
+    assert f.outcome_rewards is not None  # the reader saw rewards that depend on s'
+    np.testing.assert_allclose(f.rewards, m.rewards, atol=1e-12)
+    np.testing.assert_array_equal(f.transition_dense, m.transition_dense)
+    np.testing.assert_array_equal(f.observation_probs, m.observation_probs)
+    np.testing.assert_array_equal(f.initial_belief, m.initial_belief)
+
+
+@settings(max_examples=15, deadline=None)
+@given(rows=st.integers(2, 7), cols=st.integers(2, 7), spacing=st.sampled_from([0, 2, 3]),
+       accuracy=st.sampled_from([0.6, 0.8, 1.0]), noise=st.sampled_from([0.0, 0.2]),
+       step=st.sampled_from([0.0, -0.1]))
+def test_maze_invariants(rows: int, cols: int, spacing: int, accuracy: float, noise: float, step: float) -> None:
+    try:
+        maze = Maze(rows, cols, pillar_spacing=spacing, move_accuracy=accuracy, wall_noise=noise, step_reward=step)
+    except ModelError as error:  # a pillar on a default exit corner
+        assert "not a free cell" in str(error)
+        return
+    m = maze.model()  # validates every row
+    moving = ~m.terminal
+    entering = maze.end_state_rewards()
+    for a, t in enumerate(m.transitions):
+        np.testing.assert_allclose(m.rewards[a, moving], (t @ entering)[moving] + step)
+    f = parse_pomdp(maze.pomdp_text())
+    np.testing.assert_allclose(f.rewards, m.rewards, atol=1e-12)
+
+
+def test_maze_rejects_bad_layouts() -> None:
+    with pytest.raises(ModelError, match="not a free cell"):
+        Maze(6, 6, goal=(1, 1))
+    with pytest.raises(ModelError, match="share the cell"):
+        Maze(6, 6, goal=(0, 0), trap=(0, 0))
+    with pytest.raises(ModelError, match="wall_noise"):
+        Maze(wall_noise=2.0)

@@ -1,4 +1,8 @@
-"""Generators of classic small POMDPs used by the tests, the docs and the foundation demo."""
+"""Generators of classic POMDPs used by the tests, the docs, the benchmarks and the foundation demo.
+
+Tiger, RockSample and the 4x3 grid live here; Tag is in :mod:`armsearch.pomdp.pursuit` and the large
+maze with end-state rewards in :mod:`armsearch.pomdp.maze` (both re-exported).
+"""
 
 from __future__ import annotations
 
@@ -11,7 +15,22 @@ import numpy as np
 import scipy.sparse as sp
 
 from armsearch.pomdp.errors import ModelError
+from armsearch.pomdp.maze import Maze, maze_navigation
 from armsearch.pomdp.model import TabularPOMDP
+from armsearch.pomdp.pursuit import TAG_CELLS, tag
+
+__all__ = [
+    "ROCK_SAMPLE_4_4_ROCKS",
+    "ROCK_SAMPLE_7_8_ROCKS",
+    "TAG_CELLS",
+    "ZMDP_HALF_EFFICIENCY_DISTANCE",
+    "Maze",
+    "grid_navigation",
+    "maze_navigation",
+    "rock_sample",
+    "tag",
+    "tiger",
+]
 
 
 def tiger(discount: float = 0.95, listen_accuracy: float = 0.85, listen_cost: float = -1.0,
@@ -41,6 +60,12 @@ ZMDP_HALF_EFFICIENCY_DISTANCE = math.log(2.0)
 
 #: Rock positions (x, y) of the standard RockSample[4,4] (zmdp's ``RockSample_4_4.pomdp``).
 ROCK_SAMPLE_4_4_ROCKS = ((3, 1), (2, 1), (1, 3), (1, 0))
+
+#: Rock positions (x, y) of RockSample[7,8] as POMCP lays it out (its source calls it APPL's RockSample_7_8.pomdpx).
+ROCK_SAMPLE_7_8_ROCKS = ((2, 0), (0, 1), (3, 1), (6, 3), (2, 4), (3, 4), (5, 5), (1, 6))
+
+#: The standard layouts used when neither ``rock_positions`` nor ``seed`` is given.
+_STANDARD_ROCKS = {(4, 4): ROCK_SAMPLE_4_4_ROCKS, (7, 8): ROCK_SAMPLE_7_8_ROCKS}
 
 #: Moves in zmdp's action order: north (+y), east (+x), south (-y), west (-x).
 _MOVES = (("north", 0, 1), ("east", 1, 0), ("south", 0, -1), ("west", -1, 0))
@@ -73,7 +98,8 @@ def rock_sample(n: int = 4, k: int = 4, discount: float = 0.95, seed: int | None
 
     States ``x{x}_y{y}_{rocks}`` (``rocks`` one ``G``/``B`` letter per rock, rock 0 first) in zmdp's
     order (x, then y, then the rock bits with rock 0 most significant), then ``terminal``.
-    ``rock_positions`` defaults to the standard layout for (4, 4); for other sizes the rocks are
+    ``rock_positions`` defaults to the standard layout for (4, 4) and (7, 8) (:data:`ROCK_SAMPLE_7_8_ROCKS`,
+    with this function's sensor, zmdp's by default); for other sizes the rocks are
     drawn at distinct cells with ``numpy.random.default_rng(seed)``, ``seed=None`` meaning seed 0
     so that the model is reproducible.
     """
@@ -212,15 +238,15 @@ def _rock_sampling(grid: _RockGrid, rocks: Sequence[tuple[int, int]], illegal_ac
 
 
 def _rock_sample_name(n: int, k: int, seed: int | None, rock_positions: object) -> str:
-    drawn = rock_positions is None and not ((n, k) == (4, 4) and seed is None)
+    drawn = rock_positions is None and not ((n, k) in _STANDARD_ROCKS and seed is None)
     return f"RockSample_{n}_{k}" + (f"_seed{0 if seed is None else seed}" if drawn else "")
 
 
 def _rock_layout(n: int, k: int, seed: int | None,
                  rock_positions: Sequence[tuple[int, int]] | None) -> tuple[tuple[int, int], ...]:
     if rock_positions is None:
-        if (n, k) == (4, 4) and seed is None:
-            return ROCK_SAMPLE_4_4_ROCKS
+        if (n, k) in _STANDARD_ROCKS and seed is None:
+            return _STANDARD_ROCKS[(n, k)]
         if k > n * n:
             raise ModelError(f"RockSample: {k} rocks do not fit on distinct cells of a {n} x {n} grid")
         cells = np.random.default_rng(0 if seed is None else seed).choice(n * n, size=k, replace=False)
