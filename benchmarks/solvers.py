@@ -10,10 +10,15 @@ Two sets of problems, each solver run once per problem, one after the other on t
   ``--timeout BUDGET --precision 1e-3``.
 * hard: the rows APPL does not close (hallway, network, aloha.10) and the generated RockSample(5,5),
   RockSample(7,8), Tag and the 2,048-state maze (written to temporary ``.pomdp`` files for APPL):
-  both solvers' bounds at 10 s and at BUDGET s, read from the progress histories of one run each.
+  both solvers' bounds at 10 s and at BUDGET s, read from the progress histories of one run each
+  ("no report yet" where a solver had not reported by then). A hard problem that APPL closes in the
+  run also gets a row, marked *, in the closing table.
 
 APPL's times are the Time column of its progress table (after its loading and initialisation,
 which are reported apart); ours are from the start of ``solve`` (bound initialisation included).
+Where our reader renormalises a corpus file (1d.noisy, 4x4.95: start vectors off by rounding, on
+which APPL's upper bound fails), APPL gets that renormalised model written to a temporary file, as
+REFERENCE.tsv's values were taken.
 A gap-against-time plot per problem goes to ``out/bench/solvers/<problem>.png``. Nothing asserts.
 
     python benchmarks/solvers.py [--only tiger,tag] [--set closing|hard|all] [--budget 60] [--json out.json]
@@ -68,10 +73,12 @@ class Trace:
     points: list[tuple[float, float, float]] = field(default_factory=list)
     wall_s: float = math.nan
     note: str = ""
+    gaps: list[float] | None = None  # the solver's own gap per point where it prints one (APPL's Precision)
 
     def time_to(self, gap: float) -> float | None:
-        """The first reported time with upper - lower <= gap, or None."""
-        return next((t for t, lo, up in self.points if up - lo <= gap), None)
+        """The first reported time with a gap <= ``gap`` (upper - lower unless ``gaps`` is given), or None."""
+        gaps = self.gaps if self.gaps is not None else [up - lo for _, lo, up in self.points]
+        return next((p[0] for p, g in zip(self.points, gaps, strict=True) if g <= gap * (1 + 1e-9)), None)
 
     def at(self, seconds: float) -> tuple[float, float] | None:
         """The bounds last reported at or before ``seconds`` (the last ones when the run ended earlier)."""
@@ -128,10 +135,12 @@ def read_reference(path: Path) -> list[dict[str, str]]:
     return [dict(zip(header, line.split("\t"), strict=True)) for line in lines[1:]]
 
 
-def _quiet_read(path: Path) -> TabularPOMDP:
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return read_pomdp(path)
+def _load(problem: Problem) -> tuple[TabularPOMDP, bool]:
+    """The model, and whether reading it renormalised a row or the start vector (FormatWarning)."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        model = problem.load()
+    return model, any("renormalis" in str(w.message) for w in caught)
 
 
 def _writer(build: Callable[[], TabularPOMDP]) -> Callable[[Path], None]:
@@ -150,7 +159,7 @@ def problems(console: Console) -> list[Problem]:
             path = BENCHMARKS / "valid" / row["file"]
             kind = "closing" if row["converged"] == "yes" else "hard" if row["file"] in HARD_FILES else ""
             if kind:
-                found.append(Problem(row["file"], kind, lambda p=path: _quiet_read(p), path=path,
+                found.append(Problem(row["file"], kind, lambda p=path: read_pomdp(p), path=path,
                                      reference=float(row["LB"])))
     else:
         console.print(f"[yellow]{BENCHMARKS} is absent: the closing set and the corpus' hard problems are "
@@ -183,12 +192,13 @@ APPL_ROW = re.compile(r"^\s*([\d.]+)\s+\d+\s+\d+\s+(-?[\d.eE+-]+)\s+(-?[\d.eE+-]
 APPL_SETUP = re.compile(r"(loading|initialization) time\s*:\s*([\d.]+)s")
 
 
-def parse_appl(stdout: str) -> tuple[list[tuple[float, float, float]], str]:
-    """APPL's progress table as (time, LBound, UBound) rows, and its loading/initialisation times."""
-    points = [(float(m.group(1)), float(m.group(2)), float(m.group(3)))
-              for m in map(APPL_ROW.match, stdout.splitlines()) if m]
+def parse_appl(stdout: str) -> tuple[list[tuple[float, float, float]], list[float], str]:
+    """APPL's progress table as (time, LBound, UBound) rows, its Precision column (the gap, printed with
+    more digits than U - L of the rounded bounds) and its loading/initialisation times."""
+    rows = [m for m in map(APPL_ROW.match, stdout.splitlines()) if m]
+    points = [(float(m.group(1)), float(m.group(2)), float(m.group(3))) for m in rows]
     setup = ", ".join(f"{what} {seconds} s" for what, seconds in APPL_SETUP.findall(stdout))
-    return points, setup
+    return points, [float(m.group(4)) for m in rows], setup
 
 
 def run_appl(binary: str, path: Path, budget_s: float) -> Trace:
@@ -202,11 +212,11 @@ def run_appl(binary: str, path: Path, budget_s: float) -> Trace:
                                        timeout=2 * budget_s + 300)
         except subprocess.TimeoutExpired:
             return Trace("APPL", [], time.perf_counter() - started, "killed: no end within 2 x budget + 300 s")
-        points, setup = parse_appl(completed.stdout)
+        points, gaps, setup = parse_appl(completed.stdout)
         note = setup if completed.returncode == 0 else f"exit {completed.returncode}; {setup}"
         if not points:
             note += "; no progress rows: " + (completed.stderr or completed.stdout)[-200:].replace("\n", " ")
-        return Trace("APPL", points, time.perf_counter() - started, note)
+        return Trace("APPL", points, time.perf_counter() - started, note, gaps)
 
 
 def find_appl() -> str | None:
@@ -219,7 +229,7 @@ def find_appl() -> str | None:
 
 def run_problem(problem: Problem, appl: str | None, budget_s: float, console: Console) -> Outcome:
     started = time.perf_counter()
-    model = problem.load()
+    model, renormalised = _load(problem)
     console.print(f"[bold]{problem.name}[/] ({model.n_states} states, {model.n_actions} actions, "
                   f"{model.n_observations} observations) built in {time.perf_counter() - started:.2f} s; "
                   f"target gap {problem.target:.3g}")
@@ -230,10 +240,12 @@ def run_problem(problem: Problem, appl: str | None, budget_s: float, console: Co
     if appl:
         with tempfile.TemporaryDirectory() as tmp:
             path = problem.path
-            if path is None and problem.write is not None:
+            if renormalised or path is None:  # APPL reads the model as we solve it (README: 1d.noisy, 4x4.95)
                 path = Path(tmp) / f"{problem.name}.pomdp"
-                problem.write(path)
+                (problem.write or _writer(lambda: model))(path)
             trace = run_appl(appl, path, budget_s)
+            if renormalised:
+                trace.note += "; on our renormalised copy of the file"
         end = trace.points[-1] if trace.points else (math.nan,) * 3
         console.print(f"  APPL: [{end[1]:.6g}, {end[2]:.6g}] at {end[0]:.2f} s ({trace.note})")
     return Outcome(problem, model.n_states, ours, trace)
@@ -254,7 +266,8 @@ def closing_table(outcomes: list[Outcome], budget_s: float) -> Table:
         ours_end = o.ours.points[-1] if o.ours.points else None
         appl_end = o.appl.points[-1] if o.appl and o.appl.points else None
         ours_t = row["ours_s_to_target"]
-        table.add_row(o.problem.name, str(o.n_states), _f(o.problem.target, ".3g"),
+        name = o.problem.name + ("" if o.problem.kind == "closing" else " *")
+        table.add_row(name, str(o.n_states), _f(o.problem.target, ".3g"),
                       _f(ours_t, ".3f") if ours_t is not None else "[red]not reached[/]",
                       _f(row["appl_s_to_target"], ".3f"), _f(row["ratio"], ".2f"),
                       f"[{ours_end[1]:.6g}, {ours_end[2]:.6g}]" if ours_end else "—",
@@ -274,7 +287,8 @@ def hard_table(outcomes: list[Outcome], checkpoints: tuple[float, ...]) -> Table
         for c in checkpoints:
             for trace in (o.ours, o.appl):
                 bounds = trace.at(c) if trace else None
-                cells.append(f"[{bounds[0]:.5g}, {bounds[1]:.5g}] gap {bounds[1] - bounds[0]:.3g}" if bounds else "—")
+                cells.append(f"[{bounds[0]:.5g}, {bounds[1]:.5g}] gap {bounds[1] - bounds[0]:.3g}" if bounds
+                             else "no report yet" if trace else "—")
         table.add_row(*cells)
     return table
 
@@ -285,7 +299,8 @@ def plot(outcome: Outcome, out_dir: Path) -> Path:
     for trace, style in ((outcome.ours, "-"), (outcome.appl, "--")):
         if trace and trace.points:
             t = [max(p[0], TIME_FLOOR) for p in trace.points]
-            gap = [max(p[2] - p[1], 1e-9) for p in trace.points]
+            gaps = trace.gaps if trace.gaps is not None else [up - lo for _, lo, up in trace.points]
+            gap = [max(g, 1e-9) for g in gaps]
             ax.step(t, gap, style, where="post", label=trace.solver)
     ax.axhline(outcome.problem.target, color="grey", linestyle=":", label="target gap")
     ax.set(xscale="log", yscale="log", xlabel="seconds", ylabel="upper - lower at b0", title=outcome.problem.name)
@@ -300,6 +315,8 @@ def plot(outcome: Outcome, out_dir: Path) -> Path:
 def print_summary(console: Console, closing: list[Outcome]) -> None:
     ratios = [(o.row()["ratio"], o.problem.name) for o in closing if o.row()["ratio"] is not None]
     missing = [o.problem.name for o in closing if o.row()["ratio"] is None]
+    if any(o.problem.kind == "hard" for o in closing):
+        console.print("* a hard-set problem that APPL closed in this run")
     if ratios:
         worst = max(ratios)
         console.print(f"worst ratio ours / APPL: {worst[0]:.2f} ({worst[1]}); over {len(ratios)} problems")
@@ -320,13 +337,15 @@ def main() -> int:
                   f"[yellow]APPL pomdpsol is not on PATH nor at {APPL_FALLBACK}: running ours only[/]")
     only = set(args.only.split(",")) if args.only else None
     chosen = [p for p in problems(console) if _wanted(p, only, args.set)]
+    if not chosen:
+        console.print(f"[yellow]no problem of the {args.set} set matches --only {args.only}[/]")
     OUT.mkdir(parents=True, exist_ok=True)
     outcomes = []
     for problem in chosen:
         outcome = run_problem(problem, appl, args.budget, console)
         plot(outcome, OUT)
         outcomes.append(outcome)
-    closing = [o for o in outcomes if o.problem.kind == "closing"]
+    closing = [o for o in outcomes if o.problem.kind == "closing" or o.row()["appl_s_to_target"] is not None]
     hard = [o for o in outcomes if o.problem.kind == "hard"]
     if closing:
         console.print(closing_table(closing, args.budget))

@@ -429,6 +429,12 @@ def test_maze_rewards_are_paid_on_entering_the_goal_or_the_trap() -> None:
     assert np.count_nonzero(m.rewards) == 12  # each corner exit: two neighbours, three moves that can slip in
 
 
+def test_maze_default_text_writes_one_reward_line_per_way_into_an_exit() -> None:
+    text = Maze().pomdp_text()
+    assert text.count("\nR: ") == 12 and "R: east : r47_c46 : r47_c47 : * 1.0" in text
+    assert "R: north : r1_c47 : r0_c47 : * -1.0" in text
+
+
 def test_maze_observations_read_the_walls() -> None:
     m = Maze(6, 6, wall_noise=0.0).model()
     o = m.observation_probs[0]

@@ -62,8 +62,10 @@ def tag(discount: float = 0.95, move_away: float = 0.8, step_reward: float = -1.
     ``tagged`` states when the opponent shares its cell, ``tag_penalty`` otherwise. Whenever it is not
     tagged the opponent moves as :func:`_opponent_kernel` says (away with probability ``move_away``,
     judged from the robot's cell before it moves). Observations: ``at{i}``, the robot's own cell, or
-    ``seen`` when the opponent ends in the robot's cell (30 in all); the robot and the opponent
-    start uniformly and independently on the 29 cells.
+    ``seen`` when the opponent ends in the robot's cell (30 in all; a tagged state gives ``at{i}``);
+    the robot and the opponent start uniformly and independently on the 29 cells. The opponent's rule
+    is this module's reading of the paper's "moves away with probability 0.8", so values can differ
+    a little from other Tag implementations.
     """
     if not 0.0 <= move_away <= 1.0:
         raise ModelError(f"move_away must lie in [0, 1], got {move_away}")
