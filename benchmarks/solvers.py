@@ -175,7 +175,7 @@ def problems(console: Console) -> list[Problem]:
 def _wanted(problem: Problem, only: set[str] | None, which: str) -> bool:
     if which != "all" and problem.kind != which:
         return False
-    return only is None or problem.name in only or problem.name.split(".")[0] in only
+    return only is None or problem.name.lower() in only or problem.name.split(".")[0].lower() in only
 
 
 # ---------------------------------------------------------------------------------------------- runs
@@ -326,7 +326,8 @@ def print_summary(console: Console, closing: list[Outcome]) -> None:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--only", help="comma-separated problem names or file stems (tiger, RockSample_7_8, Tag, ...)")
+    parser.add_argument("--only", help="comma-separated problem names or file stems, any case "
+                        "(tiger, rocksample_7_8, tag, maze_48x48)")
     parser.add_argument("--set", choices=("closing", "hard", "all"), default="all", help="which set to run")
     parser.add_argument("--budget", type=float, default=60.0, help="seconds per solver and problem (default 60)")
     parser.add_argument("--json", type=Path, help="also write the rows and progress traces as JSON")
@@ -335,7 +336,7 @@ def main() -> int:
     appl = find_appl()
     console.print(f"APPL pomdpsol: {appl}" if appl else
                   f"[yellow]APPL pomdpsol is not on PATH nor at {APPL_FALLBACK}: running ours only[/]")
-    only = set(args.only.split(",")) if args.only else None
+    only = {name.strip().lower() for name in args.only.split(",")} if args.only else None
     chosen = [p for p in problems(console) if _wanted(p, only, args.set)]
     if not chosen:
         console.print(f"[yellow]no problem of the {args.set} set matches --only {args.only}[/]")
