@@ -483,3 +483,16 @@ def test_maze_rejects_bad_layouts() -> None:
         Maze(6, 6, goal=(0, 0), trap=(0, 0))
     with pytest.raises(ModelError, match="wall_noise"):
         Maze(wall_noise=2.0)
+
+
+# ---------------------------------------------------------------------------------------------- all generators
+@pytest.mark.parametrize("build", [lambda: rock_sample(5, 5), lambda: rock_sample(7, 8), tag, maze_navigation,
+                                   lambda: Maze(7, 9, step_reward=-0.1).model()],
+                         ids=["RockSample_5_5", "RockSample_7_8", "tag", "maze_48x48", "maze_7x9"])
+def test_generated_rows_sum_to_one(build) -> None:
+    m = build()
+    for t in m.transitions:
+        np.testing.assert_allclose(t.sum(axis=1), 1.0, atol=1e-12)
+        assert t.data.min() > 0.0
+    np.testing.assert_allclose(m.observation_probs.sum(axis=2), 1.0, atol=1e-12)
+    assert m.initial_belief.sum() == pytest.approx(1.0, abs=1e-12) and m.initial_belief.min() >= 0.0
