@@ -11,6 +11,7 @@ from armsearch.solvers.base import Budget, Progress, Solver, SolverResult
 #: Solver name -> "module:Class"; imported on demand so a CLI call loads only what it runs.
 SOLVERS: dict[str, str] = {
     "sarsop": "armsearch.solvers.sarsop:SARSOPSolver",
+    "momdp-sarsop": "armsearch.solvers.momdp_sarsop:MOMDPSARSOPSolver",
     "pbvi": "armsearch.solvers.pbvi:PBVISolver",
     "perseus": "armsearch.solvers.pbvi:PerseusSolver",
     "exact": "armsearch.solvers.exact:ExactValueIteration",

@@ -1,0 +1,181 @@
+"""The mixed observability model (armsearch.pomdp.momdp) and its SARSOP solver (armsearch.solvers.momdp_sarsop)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from armsearch.pomdp.belief import update_all
+from armsearch.pomdp.errors import ModelError
+from armsearch.pomdp.model import TabularPOMDP
+from armsearch.pomdp.momdp import MixedObservabilityPOMDP
+from armsearch.pomdp.pomdpx_factors import StateFactors
+from armsearch.search import SearchModel, default_scenario
+from armsearch.search.export import factored_camera_in_state
+from armsearch.search.tabular import TabularSearch, camera_in_state
+from armsearch.solvers import make_solver
+from armsearch.solvers.base import Budget
+from armsearch.solvers.momdp_sarsop import MixedPolicy, MOMDPSARSOPSolver, blind_vectors, qmdp_corners
+from armsearch.solvers.policy_value import exact_policy_value
+from armsearch.solvers.sarsop import SARSOPSolver
+from test_pomdpx import camera_model, factored_models
+
+SLOW = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+def small_search(rows: int = 2, cols: int = 3, motion_per_m: float = 2.0) -> SearchModel:
+    """The seed scenario on a small lattice with the declare reward and a motion cost."""
+    scenario = default_scenario()
+    return SearchModel.from_scenario(scenario.model_copy(update={
+        "lattice": scenario.lattice.model_copy(update={"rows": rows, "cols": cols}),
+        "reward": scenario.reward.model_copy(update={"kind": "declare"}),
+        "costs": scenario.costs.model_copy(update={"motion_per_m": motion_per_m})}))
+
+
+def flat_of_camera_in_state(tabular: TabularSearch) -> tuple[np.ndarray, np.ndarray]:
+    """(x, y) of each flat camera-in-state state: x = pose + 1, y = hypothesis (done: y = H, every x)."""
+    n_h = tabular.search.n_hypotheses
+    live = tabular.hypothesis_of_state >= 0
+    return (np.where(live, tabular.pose_of_state + 1, -1),
+            np.where(live, tabular.hypothesis_of_state, n_h))
+
+
+def assert_same_flat_model(momdp: MixedObservabilityPOMDP, model: TabularPOMDP, factors: StateFactors) -> None:
+    """The MOMDP's flat product is ``model`` with its states in x-major order."""
+    order = factors.joint().ravel()
+    flat = momdp.to_tabular()
+    for a in range(model.n_actions):
+        np.testing.assert_allclose(flat.transitions[a].toarray(), model.transitions[a].toarray()[np.ix_(order, order)],
+                                   atol=1e-12)
+    np.testing.assert_allclose(flat.observation_probs, model.observation_probs[:, order])
+    np.testing.assert_allclose(flat.rewards, model.rewards[:, order])
+    np.testing.assert_allclose(flat.initial_belief, model.initial_belief[order])
+
+
+# ---------------------------------------------------------------------------------------------- the model
+def test_camera_model_factors_exactly() -> None:
+    model, factors = camera_model()  # joint states target-major
+    momdp = MixedObservabilityPOMDP.from_tabular(model, factors)
+    assert (momdp.n_observed, momdp.n_hidden, momdp.max_branches) == (3, 3, 1)
+    assert momdp.initial_observed == 0
+    np.testing.assert_allclose(momdp.initial_hidden, np.full(3, 1 / 3))
+    assert_same_flat_model(momdp, model, factors)
+
+
+@SLOW
+@given(case=factored_models(), seed=st.integers(0, 2**31 - 1))
+def test_factored_belief_updates_and_rewards_equal_the_flat_ones(case: tuple[TabularPOMDP, StateFactors],
+                                                                 seed: int) -> None:
+    model, factors = case
+    momdp = MixedObservabilityPOMDP.from_tabular(model, factors)
+    assert_same_flat_model(momdp, model, factors)
+    rng = np.random.default_rng(seed)
+    x = int(rng.integers(momdp.n_observed))
+    belief = rng.dirichlet(np.ones(momdp.n_hidden))
+    flat_belief = np.zeros(model.n_states)
+    flat_belief[factors.joint()[x]] = belief
+    for a in range(model.n_actions):
+        np.testing.assert_allclose(momdp.rewards[a, x] @ belief, model.rewards[a] @ flat_belief, atol=1e-12)
+        probabilities, posteriors = update_all(model, flat_belief, a)
+        for z in range(model.n_observations):
+            for next_x in range(momdp.n_observed):
+                on_x = factors.joint()[next_x]
+                p, following = momdp.update(x, belief, a, next_x, z)
+                assert p == pytest.approx(probabilities[z] * posteriors[z, on_x].sum(), abs=1e-12)
+                if p > 1e-12:
+                    assert following.sum() == pytest.approx(1.0)
+                    np.testing.assert_allclose(following * p, probabilities[z] * posteriors[z, on_x], atol=1e-12)
+
+
+def test_the_camera_in_state_export_is_an_exact_momdp() -> None:
+    model, factors = factored_camera_in_state(small_search())
+    momdp = MixedObservabilityPOMDP.from_tabular(model, factors)
+    assert_same_flat_model(momdp, model, factors)
+    assert momdp.max_branches == 1  # every action sets the pose
+
+
+def test_an_unseen_observed_factor_and_belief_rewards_are_refused() -> None:
+    model, factors = camera_model("jitter")
+    with pytest.raises(ModelError, match="not known to the agent"):
+        MixedObservabilityPOMDP.from_tabular(model, factors)
+    model, factors = camera_model()
+    mode = dataclasses.replace(model, belief_rewards=tuple(np.eye(9)[:3] for _ in model.actions))
+    with pytest.raises(ModelError, match="belief-dependent"):
+        MixedObservabilityPOMDP.from_tabular(mode, factors)
+
+
+def test_initial_bounds_bracket_the_mdp() -> None:
+    model, factors = camera_model()
+    momdp = MixedObservabilityPOMDP.from_tabular(model, factors)
+    corners, blind = qmdp_corners(momdp), blind_vectors(momdp)
+    assert np.all(blind.max(axis=0) <= corners + 1e-9)
+    np.testing.assert_allclose(corners, 100.0)  # knowing y, declare it for ever: 10 / (1 - 0.9)
+
+
+# ---------------------------------------------------------------------------------------------- the solver
+def test_bracket_contains_the_flat_sarsop_value_of_the_camera_model() -> None:
+    model, factors = camera_model()
+    ours = MOMDPSARSOPSolver(factors=factors).solve(model, Budget(time_s=3))
+    flat = SARSOPSolver().solve(model, Budget(time_s=3))
+    assert ours.gap < 5.0 and flat.gap < 5.0
+    assert ours.lower <= flat.upper + 1e-6 and flat.lower <= ours.upper + 1e-6
+    assert all(event.upper >= event.lower - 1e-9 for event in ours.history)
+    assert exact_policy_value(model, ours.policy, tolerance=1e-3).value >= ours.lower - 2e-3
+
+
+def test_small_scenario_value_equals_the_flat_one_and_the_policy_earns_its_bound() -> None:
+    search = small_search()
+    model, factors = factored_camera_in_state(search)
+    tabular = camera_in_state(search)
+    ours = make_solver("momdp-sarsop", factors=factors).solve(model, Budget(time_s=30))
+    flat = SARSOPSolver().solve(tabular.pomdp, Budget(time_s=30))
+    assert ours.converged and flat.converged
+    assert ours.lower == pytest.approx(flat.lower, abs=2e-3)
+    assert all(event.upper >= event.lower - 1e-9 for event in ours.history)
+    assert ours.mixed is not None
+    placed = ours.mixed.flat(*flat_of_camera_in_state(tabular))  # the planner's camera-in-state states
+    assert placed.value(tabular.pomdp.initial_belief) == pytest.approx(ours.lower, abs=1e-9)
+    assert exact_policy_value(tabular.pomdp, placed).value >= ours.lower - 1e-6
+    assert exact_policy_value(model, ours.policy).value >= ours.lower - 1e-6
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(case=factored_models(), iterations=st.integers(1, 30))
+def test_bounds_stay_ordered_on_random_momdps(case: tuple[TabularPOMDP, StateFactors], iterations: int) -> None:
+    model, factors = case
+    result = MOMDPSARSOPSolver(factors=factors).solve(model, Budget(time_s=1, max_iterations=iterations))
+    assert all(event.upper >= event.lower - 1e-9 for event in result.history)
+    assert result.upper >= result.lower - 1e-9
+    assert result.policy.value(model.initial_belief) == pytest.approx(result.lower, abs=1e-9)
+    exact = exact_policy_value(model, result.policy, tolerance=1e-4)
+    assert exact.value >= result.lower - 1e-4 - exact.error_bound
+
+
+# ---------------------------------------------------------------------------------------------- the policy
+@settings(max_examples=50, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n_x=st.integers(1, 4), n_y=st.integers(1, 4), k=st.integers(1, 12))
+def test_the_flat_placement_picks_the_vectors_of_the_belief_s_x(seed: int, n_x: int, n_y: int, k: int) -> None:
+    rng = np.random.default_rng(seed)
+    observed = np.concatenate([np.arange(n_x), rng.integers(0, n_x, k)])  # every x has a vector
+    policy = MixedPolicy(rng.normal(0, 10, (observed.size, n_y)), observed, rng.integers(0, 3, observed.size), n_x)
+    flat = policy.product()
+    assert len(flat) <= len(observed)
+    for x in range(n_x):
+        belief = rng.dirichlet(np.ones(n_y))
+        flat_belief = np.zeros(n_x * n_y)
+        flat_belief[x * n_y:(x + 1) * n_y] = belief
+        assert flat.value(flat_belief) == pytest.approx(policy.value(x, belief), abs=1e-9)
+        mine = np.flatnonzero(observed == x)
+        scores = policy.alphas[mine] @ belief
+        winners = mine[scores >= scores.max() - 1e-9]
+        assert flat.action(flat_belief) in set(policy.actions[winners].tolist())
+
+
+def test_a_flat_model_without_factors_is_refused() -> None:
+    model, _ = camera_model()
+    with pytest.raises(ModelError, match="factors"):
+        MOMDPSARSOPSolver().solve(model, Budget(time_s=1))
