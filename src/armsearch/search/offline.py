@@ -16,6 +16,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from armsearch.errors import ConfigurationError
 from armsearch.pomdp.errors import FormatError, ModelError
 from armsearch.pomdp.policy import AlphaVectorPolicy
 from armsearch.search.scenario import Scenario, parse_scenario
@@ -166,10 +167,46 @@ def _same_scenario(saved_toml: str, scenario: Scenario) -> bool:
     return saved.model_dump(exclude=ignore) == scenario.model_dump(exclude=ignore)
 
 
+#: The solver that takes the camera-in-state form as a mixed observability model (camera pose observed).
+MIXED_SOLVER = "momdp-sarsop"
+
+
 def solve_scenario(search: SearchModel, solver: str = "sarsop", budget: Budget = Budget(),
                    formulation: FormulationChoice = "auto", progress: ProgressCallback | None = None,
                    **solver_options: Any) -> tuple[ScenarioPolicy, SolverResult]:
-    """Build the scenario's tabular POMDP and solve it offline (``solver_options`` configure the solver)."""
+    """Build the scenario's tabular POMDP and solve it offline (``solver_options`` configure the solver).
+
+    ``momdp-sarsop`` solves the camera-in-state form as a mixed observability model (the camera pose
+    observed, :func:`armsearch.search.export.factored_camera_in_state`) and places its per-pose vectors on
+    the camera-in-state states (:meth:`armsearch.solvers.momdp_sarsop.MixedPolicy.flat`)."""
     tabular = build_tabular(search, formulation)
-    result = make_solver(solver, **solver_options).solve(tabular.pomdp, budget, progress=progress)
+    if solver == MIXED_SOLVER:
+        result = _solve_mixed(tabular, budget, progress, solver_options)
+    else:
+        result = make_solver(solver, **solver_options).solve(tabular.pomdp, budget, progress=progress)
     return ScenarioPolicy(tabular, result.policy, solver, result.lower, result.upper, result.seconds), result
+
+
+def _solve_mixed(tabular: TabularSearch, budget: Budget, progress: ProgressCallback | None,
+                 solver_options: dict[str, Any]) -> SolverResult:
+    """momdp-sarsop on the camera-in-state form; ``result.policy`` over ``tabular``'s states."""
+    from armsearch.pomdp.momdp import MixedObservabilityPOMDP
+    from armsearch.search.export import factored_camera_in_state  # export builds on this module
+    from armsearch.solvers.momdp_sarsop import MixedSolverResult
+
+    search = tabular.search
+    if tabular.formulation != "camera-in-state":
+        raise ConfigurationError(f"{MIXED_SOLVER} solves the camera-in-state form (the camera pose as an observed "
+                                 f"variable); {search.name} is solved camera-in-action here: use "
+                                 "--formulation camera-in-state, or another solver")
+    if search.reward_kind != "declare":
+        raise ConfigurationError(f"{MIXED_SOLVER} needs a linear reward, and {search.name} pays the mode of the "
+                                 "belief: set [reward] kind = \"declare\", or use another solver")
+    model, factors = factored_camera_in_state(search)
+    result = make_solver(MIXED_SOLVER, **solver_options).solve(MixedObservabilityPOMDP.from_tabular(model, factors),
+                                                              budget, progress=progress)
+    assert isinstance(result, MixedSolverResult) and result.mixed is not None
+    live = tabular.hypothesis_of_state >= 0  # pose p is x = p + 1; the one done is y = H at every x
+    result.policy = result.mixed.flat(np.where(live, tabular.pose_of_state + 1, -1),
+                                      np.where(live, tabular.hypothesis_of_state, search.n_hypotheses))
+    return result

@@ -83,6 +83,9 @@ RENUMBER_DEPTH = 8
 DENSE_SCORES = 200_000
 #: A prune waits until Gamma grew by this fraction (or the upper bounds by as many points) since the last.
 PRUNE_GROWTH = 0.1
+#: The smallest share of the time for policy trials, and its decay while they do not raise L(x0, b0).
+MIN_POLICY_SHARE = 0.05
+POLICY_SHARE_DECAY = 0.8
 #: The tree stops growing at about this many bytes.
 MAX_TREE_BYTES = 512 * 2**20
 #: At most this many vector entries are placed on the flat states by :meth:`MixedPolicy.flat`.
@@ -377,6 +380,8 @@ class MOMDPSARSOPSolver:
     max_depth: the deepest a trial goes.
     prune_fraction: spend about this fraction of the time pruning.
     report_interval: seconds between progress reports.
+    policy_fraction: the share of the time for lower-bound (policy) trials while they raise L (0: none).
+    seed: seeds the observations drawn in policy trials.
     """
 
     factors: StateFactors | None = None
@@ -384,6 +389,8 @@ class MOMDPSARSOPSolver:
     max_depth: int = 250
     prune_fraction: float = 0.1
     report_interval: float = 0.1
+    policy_fraction: float = 0.5
+    seed: int = 0
     name: str = field(default="momdp-sarsop", init=False)
 
     def __post_init__(self) -> None:
@@ -393,6 +400,8 @@ class MOMDPSARSOPSolver:
             raise SolverOptionError(f"momdp-sarsop: max_depth must be at least 1, got {self.max_depth}")
         if not 0.0 < self.prune_fraction < 1.0:
             raise SolverOptionError(f"momdp-sarsop: prune_fraction must lie in (0, 1), got {self.prune_fraction}")
+        if not 0.0 <= self.policy_fraction < 1.0:
+            raise SolverOptionError(f"momdp-sarsop: policy_fraction must lie in [0, 1), got {self.policy_fraction}")
 
     def solve(self, model: MixedObservabilityPOMDP | TabularPOMDP, budget: Budget = Budget(),
               progress: ProgressCallback | None = None) -> MixedSolverResult:
@@ -422,8 +431,10 @@ class MOMDPSARSOPSolver:
             for _ in clock.iterations():
                 if clock.converged(lower, upper):
                     break
+                started = time.perf_counter()
                 for node in reversed(run.sample(lower, upper)):
                     run.backup(node)
+                run.policy_trials(lower, upper, time.perf_counter() - started)
                 run.maybe_prune()
                 new_lower, new_upper = run.root_bounds()
                 lower, upper = max(lower, new_lower), min(upper, new_upper)
@@ -458,6 +469,8 @@ class _Run:
         self.prune_seconds = self._last_prune_cost = 0.0
         self._last_prune_end = time.perf_counter()
         self._size_after_prune = self.lower.size
+        self.rng = np.random.default_rng(config.seed)
+        self.policy_share, self._policy_credit, self.policy_count = config.policy_fraction, 0.0, 0
 
     # ------------------------------------------------------------------ the tree
     def _new_node(self, x: int, belief: np.ndarray) -> _Node:
@@ -686,21 +699,62 @@ class _Run:
         self.max_trial_depth = max(self.max_trial_depth, len(path) - 1)
         return path
 
+    def policy_trials(self, root_lower: float, root_upper: float, trial_seconds: float) -> None:
+        """Lower-bound trials (as :mod:`armsearch.solvers.sarsop`'s POLICY-TRIALS, after Shani, Brafman and
+        Shimony 2007, FSVI) for ``share / (1 - share)`` times the last trial's seconds: follow the greedy
+        action of Gamma, draw (x', z), back Gamma up along the path. The share is ``policy_fraction``
+        while they raise L(x0, b0) and decays towards MIN_POLICY_SHARE while they do not."""
+        share = self.policy_share
+        if share <= 0.0:
+            return
+        self._policy_credit += trial_seconds * share / (1.0 - share)
+        root = self.nodes[self.root]
+        before = root.own_lower
+        while self._policy_credit > 0.0 and not self.clock.out_of_time():
+            started = time.perf_counter()
+            for node in reversed(self.lower_trial(root_lower, root_upper)):
+                self.backup(node, with_upper=False)
+            self._policy_credit -= time.perf_counter() - started
+            self.policy_count += 1
+        if root.own_lower > before + LOWER_IMPROVEMENT * max(1.0, abs(before)):
+            self.policy_share = self.config.policy_fraction
+        else:
+            self.policy_share = max(min(MIN_POLICY_SHARE, self.config.policy_fraction), POLICY_SHARE_DECAY * share)
+
+    def lower_trial(self, root_lower: float, root_upper: float) -> list[_Node]:
+        """Follow Gamma's greedy action, (x', z) drawn from their probabilities, to a closed belief."""
+        gamma = self.gamma
+        epsilon = max(self.clock.budget.precision, self.config.kappa * (root_upper - root_lower))
+        node = self.nodes[self.root]
+        path: list[_Node] = []
+        for t in range(self.config.max_depth + 1):
+            self.evaluate(node, with_upper=False)
+            path.append(node)
+            lower = max(node.own_lower, float(node.q_lower.max()))
+            if self.own_upper(node) - lower <= epsilon * gamma ** (-t) or t == self.config.max_depth:
+                break
+            a = int(np.argmax(node.q_lower))
+            probs = node.pair_probs[node.starts[a]:node.starts[a + 1]]
+            node = self.child(node, node.starts[a] + int(self.rng.choice(probs.size, p=probs / probs.sum())))
+        return path
+
     # ------------------------------------------------------------------ BACKUP
-    def backup(self, node: _Node) -> None:
-        """Point backup of Gamma_x at (x, b) and one-step lookahead of U_x there."""
-        self.evaluate(node)
+    def backup(self, node: _Node, with_upper: bool = True) -> None:
+        """Point backup of Gamma_x at (x, b) and (``with_upper``) one-step lookahead of U_x there."""
+        self.evaluate(node, with_upper)
         a = int(np.argmax(node.q_lower))
         current, q_lower = node.own_lower, float(node.q_lower[a])
         if q_lower > current + LOWER_IMPROVEMENT * max(1.0, abs(current)):
             self._add_vector(node, a)
             node.own_lower, node.own_best = q_lower, self.lower.size - 1
+        self.backups += 1
+        if not with_upper:
+            return
         q_upper = float(node.q_upper.max())
         if q_upper < node.own_upper:
             if self.uppers[node.x].update(node.belief, q_upper, current=node.own_upper):
                 self._sync(node.x)
             node.own_upper = q_upper
-        self.backups += 1
 
     def _add_vector(self, node: _Node, action: int) -> None:
         """alpha = R_a + gamma sum over (branch, z) of the back-projected best vector there (any vector of
@@ -772,6 +826,7 @@ class _Run:
         stats = {"alphas": float(policy.alphas.shape[0]), "backups": float(self.backups),
                  "tree_beliefs": float(len(self.nodes)), "trials": float(clock.iteration),
                  "upper_points": float(sum(u.n_points for u in self.uppers)), "prunes": float(self.prunes),
+                 "policy_trials": float(self.policy_count),
                  "prune_seconds": self.prune_seconds, "max_trial_depth": float(self.max_trial_depth)}
         flat = policy.product() if factors is None else policy.flat(factors.observed, factors.hidden)
         return MixedSolverResult(self.config.name, flat, lower, upper,
