@@ -182,24 +182,15 @@ class MixedObservabilityPOMDP:
         return (sp.csr_array(sp.vstack(self.next_observed, format="csr")),
                 sp.csr_array(sp.vstack(self.next_hidden, format="csr")))
 
-    def _entries(self, rows: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Every (row, x', y', P(x', y' | row)) of the stacked rows ``rows``."""
-        p_x, p_y = self._stacked
-        k = _expand(p_x.indptr, rows)
-        row_of_k = np.repeat(rows, np.diff(p_x.indptr)[rows])
-        j = _expand(p_y.indptr, k)
-        repeat = np.diff(p_y.indptr)[k]
-        return (np.repeat(row_of_k, repeat), np.repeat(p_x.indices[k], repeat), p_y.indices[j],
-                np.repeat(p_x.data[k], repeat) * p_y.data[j])
-
     def branches(self, x: int) -> Branches:
         """The branches of observed value ``x`` (built on first use, then cached)."""
         if x in self._branches:
             return self._branches[x]
         n_x, n_y, n_a = self.n_observed, self.n_hidden, self.n_actions
         rows = (np.arange(n_a)[:, None] * (n_x * n_y) + x * n_y + np.arange(n_y)[None, :]).ravel()
-        row, next_x, next_y, prob = self._entries(rows)
-        action, y = row // (n_x * n_y), row % n_y
+        entries = sp.coo_array(self.expectation[rows])  # row a * Y + y, column x' * Y + y'
+        action, y, prob = entries.row // n_y, entries.row % n_y, entries.data
+        next_x, next_y = entries.col // n_y, entries.col % n_y
         keys, branch = np.unique(action * n_x + next_x, return_inverse=True)
         actions, next_observed = keys // n_x, keys % n_x
         kernel = sp.csr_array((prob, (branch * n_y + next_y, y)), shape=(keys.size * n_y, n_y))
@@ -228,8 +219,11 @@ class MixedObservabilityPOMDP:
         """E[V(x', y') | x, y, a] as one sparse operator on value tables: rows a * X * Y + x * Y + y,
         columns x' * Y + y' (vectors over the product, for the MDP bounds; never beliefs)."""
         n_x, n_y, n_a = self.n_observed, self.n_hidden, self.n_actions
-        row, next_x, next_y, prob = self._entries(np.arange(n_a * n_x * n_y))
-        return sp.csr_array((prob, (row, next_x * n_y + next_y)), shape=(n_a * n_x * n_y, n_x * n_y))
+        p_x, p_y = self._stacked  # row r of E joins the rows k of p_y that follow from r's nonzeros in p_x
+        counts = np.diff(p_y.indptr)
+        indices = p_y.indices + np.repeat(p_x.indices * n_y, counts)
+        data = p_y.data * np.repeat(p_x.data, counts)
+        return sp.csr_array((data, indices, p_y.indptr[p_x.indptr]), shape=(n_a * n_x * n_y, n_x * n_y))
 
     # ------------------------------------------------------------------ beliefs
     def update(self, x: int, belief: np.ndarray, action: int, next_x: int, z: int) -> tuple[float, np.ndarray]:
@@ -261,13 +255,6 @@ class MixedObservabilityPOMDP:
         return TabularPOMDP.from_arrays(names, self.actions, self.observations, transitions,
                                         self.observation_probs.reshape(n_a, n_s, -1), self.rewards.reshape(n_a, n_s),
                                         self.discount, b0.ravel(), name=self.name)
-
-
-def _expand(indptr: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """The positions indptr[r]:indptr[r + 1] of every row r in ``rows``, concatenated."""
-    counts = indptr[rows + 1] - indptr[rows]
-    offsets = np.repeat(indptr[rows] - np.cumsum(counts) + counts, counts)
-    return offsets + np.arange(int(counts.sum()))
 
 
 def _split(transition: sp.csr_array, position: np.ndarray, n_x: int,

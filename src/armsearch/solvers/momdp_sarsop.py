@@ -76,7 +76,7 @@ BOUND_TOLERANCE = 1e-7
 MAX_BOUND_ITERATIONS = 100
 MAX_POLICY_ITERATIONS = 20
 #: Value iterations before the policy iterations of the QMDP corners.
-QMDP_VALUE_ITERATIONS = 10
+QMDP_VALUE_ITERATIONS = 3
 #: Nodes evaluated at most this many prunes ago keep their caches (renumbered).
 RENUMBER_DEPTH = 8
 #: Pairs x new vectors up to which one masked product scores a node's successors (else one per x').
@@ -184,14 +184,16 @@ class _Splitting:
         n_a = model.n_actions
         self.n_states = model.n_observed * model.n_hidden
         self.gamma = model.discount
-        coo = sp.coo_array(model.expectation)
-        diagonal = coo.row % self.n_states == coo.col
-        self.scale = np.ones(n_a * self.n_states)
-        np.subtract.at(self.scale, coo.row[diagonal], self.gamma * coo.data[diagonal])
+        expectation = model.expectation
+        n_rows = expectation.shape[0]
+        rows = np.repeat(np.arange(n_rows), np.diff(expectation.indptr))
+        diagonal = rows % self.n_states == expectation.indices
+        self.scale = 1.0 - self.gamma * np.bincount(rows[diagonal], expectation.data[diagonal], n_rows)
         self.scale = self.scale.reshape(n_a, self.n_states)  # 1 - gamma d_a(s)
         keep = ~diagonal
-        self.rows, self.cols, self.data = coo.row[keep], coo.col[keep], coo.data[keep]
-        self.off = sp.csr_array((self.data, (self.rows, self.cols)), shape=coo.shape)
+        self.rows, self.cols, self.data = rows[keep], expectation.indices[keep], expectation.data[keep]
+        indptr = np.concatenate([[0], np.cumsum(np.bincount(self.rows, minlength=n_rows))])
+        self.off = sp.csr_array((self.data, self.cols, indptr), shape=expectation.shape)
         self.gather = (self.rows // self.n_states) * self.n_states + self.cols  # a * S + s' of each entry
         self.rewards = model.rewards.reshape(n_a, -1)
 
