@@ -3,8 +3,10 @@ and APPL's ``pomdpsol`` on the same model.
 
 Two scenarios with a motion cost and the declare reward: the seed box on a 7 x 9 lattice, and the built-in
 seed box (6 x 8). For each, one anytime run per solver with the longest budget; the bounds on V(b0) and the
-iterations (trials) at each shorter checkpoint are read off its progress history (APPL's from its progress
-table), so the numbers at 10 s are those of a 10 s run up to the last report before 10 s.
+iterations (trials) at each checkpoint are read off its progress history (APPL's from its progress table),
+so the numbers at 10 s are those of a 10 s run up to the last report before 10 s; times include each
+solver's set-up. The last column is each run's last report (a solver whose set-up outlasts the budget
+reports only after it).
 
 * ``momdp``: :class:`armsearch.solvers.momdp_sarsop.MOMDPSARSOPSolver` on the factored export
   (:func:`armsearch.search.export.factored_camera_in_state`), set-up included in its time;
@@ -154,10 +156,10 @@ def main() -> int:
             runs["flat"], _ = run_flat(search, budget)
         if appl:
             runs["appl"] = run_appl(appl, search, budget)
-        table = Table("solver", *[f"{c:g} s: iterations, [lower, upper]" for c in args.checkpoints])
+        table = Table("solver", *[f"{c:g} s: iterations, [lower, upper]" for c in args.checkpoints], "last report")
         for name, history in runs.items():
             cells = []
-            for seconds in args.checkpoints:
+            for seconds in [*args.checkpoints, float("inf")]:
                 point = at(history or [], seconds)
                 cells.append("-" if point is None else
                              f"{point.iterations}, [{point.lower:.4g}, {point.upper:.4g}] at {point.seconds:.1f} s")
