@@ -177,7 +177,7 @@ def solve_scenario(search: SearchModel, solver: str = "sarsop", budget: Budget =
     """Build the scenario's tabular POMDP and solve it offline (``solver_options`` configure the solver).
 
     ``momdp-sarsop`` solves the camera-in-state form as a mixed observability model (the camera pose
-    observed, :func:`armsearch.search.export.factored_camera_in_state`) and places its per-pose vectors on
+    observed, :func:`armsearch.search.factored.factored_camera_in_state`) and places its per-pose vectors on
     the camera-in-state states (:meth:`armsearch.solvers.momdp_sarsop.MixedPolicy.flat`)."""
     tabular = build_tabular(search, formulation)
     if solver == MIXED_SOLVER:
@@ -191,7 +191,7 @@ def _solve_mixed(tabular: TabularSearch, budget: Budget, progress: ProgressCallb
                  solver_options: dict[str, Any]) -> SolverResult:
     """momdp-sarsop on the camera-in-state form; ``result.policy`` over ``tabular``'s states."""
     from armsearch.pomdp.momdp import MixedObservabilityPOMDP
-    from armsearch.search.export import factored_camera_in_state  # export builds on this module
+    from armsearch.search.factored import factored_camera_in_state
     from armsearch.solvers.momdp_sarsop import MixedSolverResult
 
     search = tabular.search
