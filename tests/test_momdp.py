@@ -18,7 +18,7 @@ from armsearch.pomdp.model import TabularPOMDP
 from armsearch.pomdp.momdp import MixedObservabilityPOMDP
 from armsearch.pomdp.pomdpx_factors import StateFactors
 from armsearch.search import SearchModel, default_scenario
-from armsearch.search.export import factored_camera_in_state
+from armsearch.search.factored import factored_camera_in_state
 from armsearch.search.offline import solve_scenario
 from armsearch.search.tabular import TabularSearch, camera_in_state
 from armsearch.solvers import make_solver

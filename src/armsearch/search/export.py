@@ -41,4 +41,4 @@ def export_scenario(search: SearchModel, path: str | Path, file_format: ExportFo
     return model
 
 
-__all__ = ["ExportFormat", "export_scenario", "factored_camera_in_state", "require_declare"]
+__all__ = ["ExportFormat", "export_scenario"]
