@@ -21,7 +21,7 @@ from armsearch.solvers import sawtooth as upper_bound
 from armsearch.solvers.base import Budget, Progress
 from armsearch.solvers.exact import ExactValueIteration
 from armsearch.solvers.pbvi import PerseusSolver
-from armsearch.solvers.policy_value import monte_carlo
+from armsearch.solvers.policy_value import exact_policy_value, monte_carlo
 from armsearch.solvers.qmdp_fib_blind import blind_policy, blind_values, fib_values
 from armsearch.solvers.sarsop import SARSOPSolver
 from armsearch.solvers.sawtooth import SawtoothUpperBound, fib_corners
@@ -311,6 +311,85 @@ def test_time_budget_is_respected_and_bounds_move() -> None:
     uppers = [e.upper for e in events]
     assert all(b >= a - 1e-9 for a, b in itertools.pairwise(lowers))
     assert all(b <= a + 1e-9 for a, b in itertools.pairwise(uppers))
+
+
+def test_sawtooth_retired_point_leaves_the_bound_to_its_successor() -> None:
+    bound = SawtoothUpperBound(np.array([10.0, 20.0]))
+    middle, near = np.array([0.5, 0.5]), np.array([0.6, 0.4])
+    assert bound.update(middle, 13.0)
+    first = bound.stamp - 1
+    before = bound.values(np.array([middle, near]))
+    assert bound.update(middle, 12.0, replaces=first)  # the same belief, backed up again
+    after = bound.values(np.array([middle, near]))
+    assert np.all(after <= before + 1e-12)  # U only falls
+    assert after[0] == pytest.approx(12.0)
+    np.testing.assert_allclose(after, _brute_sawtooth(bound, np.array([middle, near])), atol=1e-12)
+    assert bound.prune() == 1 and bound.n_points == 1  # the retired point goes at the next prune
+    np.testing.assert_allclose(bound.values(np.array([middle, near])), after, atol=1e-12)
+
+
+def _tiger_history(**options: float) -> tuple[list[Progress], object]:
+    events: list[Progress] = []
+    result = SARSOPSolver(report_interval=0.0, **options).solve(tiger(), Budget(time_s=10.0, precision=1e-3),
+                                                                events.append)
+    return events, result
+
+
+def test_tiger_bounds_bracket_the_exact_value_at_every_report() -> None:
+    """U(b0) >= V*(b0) >= L(b0) at every reported iteration (V* from exact value iteration), the upper
+    bound never rises, and the returned policy earns its lower bound (exact policy evaluation)."""
+    exact = ExactValueIteration().solve(tiger(), Budget(time_s=30.0, precision=1e-4))
+    events, result = _tiger_history()
+    assert len(events) > 5
+    for event in events:
+        assert event.lower <= exact.upper + 1e-9 and event.upper >= exact.lower - 1e-9
+        assert event.lower <= event.upper
+    assert all(b.upper <= a.upper + 1e-9 for a, b in itertools.pairwise(events))
+    value = exact_policy_value(tiger(), result.policy, tolerance=1e-7)
+    assert value.value + value.error_bound >= result.lower - 1e-9
+
+
+def test_tiger_policy_stays_small() -> None:
+    """Relinking on prune: a vector whose continuation is pruned continues with a kept one where that
+    plan is worth as much at every state, so superseded vectors do not pile up (APPL keeps 5 on tiger;
+    keeping every continuation kept more than a thousand)."""
+    _events, result = _tiger_history()
+    assert result.converged
+    assert len(result.policy) <= 20
+
+
+def test_trials_close_when_only_small_rises_of_the_lower_bound_are_left(monkeypatch: pytest.MonkeyPatch) -> None:
+    """With LOWER_STEP so large that only closing rises earn a vector, trials still close the gap (a
+    rise that closes a belief for its trial is always kept)."""
+    monkeypatch.setattr(sarsop, "LOWER_STEP", 1e4)
+    _events, result = _tiger_history()
+    assert result.converged and abs(result.lower - 19.3711) <= 1e-3
+
+
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(random_models(max_states=4, max_actions=3, max_observations=3, discount=0.9))
+def test_kept_vectors_are_backed_by_their_links(model: TabularPOMDP) -> None:
+    """After every prune each kept backed-up vector satisfies alpha_k <= r_k + gamma sum_z M_{a,z}
+    alpha_{links[k, z]} at every state, with its links kept: the greedy policy then earns V_Gamma."""
+    checked = []
+    original = sarsop._LowerBound.keep_closure
+
+    def checking(self: sarsop._LowerBound, winners: np.ndarray, relink: sarsop.Relink | None = None) -> None:
+        original(self, winners, relink)
+        for k in np.flatnonzero(np.isfinite(self.witness[:, 0])):
+            a = int(self.actions[k])
+            reward = model.reward_vectors(self.witness[k][None, :])[0, a]
+            future = sum(model.successor_matrices[a][z] @ self.alphas[self.links[k, z]]
+                         for z in range(model.n_observations))
+            plan = reward + model.discount * future
+            assert np.all(self.alphas[k] <= plan + 1e-9 * max(1.0, float(np.abs(plan).max())))
+        checked.append(self.size)
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(sarsop._LowerBound, "keep_closure", checking)
+        result = SARSOPSolver(prune_fraction=0.5).solve(model, Budget(time_s=0.5, precision=1e-6))
+    assert checked  # the final prune at least
+    assert result.lower == pytest.approx(result.policy.value(model.initial_belief), abs=1e-12)
 
 
 # ---------------------------------------------------------------------- the seed's search model

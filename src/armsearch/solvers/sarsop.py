@@ -10,16 +10,19 @@ Algorithm 1 (SARSOP), as implemented by :meth:`SARSOPSolver.solve`::
     Gamma <- blind-policy alpha vectors (a lower bound);  U <- sawtooth over FIB corners (an upper bound)
     T_R <- {b0}
     repeat
-        path <- SAMPLE(T_R, Gamma)                  # one trial from b0 towards the optimally reachable space
+        path <- SAMPLE(T_R, Gamma)                  # one trial from b0, BACKUP at each belief on the way down
         for b in reversed(path): BACKUP(T_R, Gamma, b)   # lower: point backup; upper: one-step lookahead
         POLICY-TRIALS(T_R, Gamma)                    # not in the paper: see below
         every so often: PRUNE(T_R, Gamma)
     until U(b0) - L(b0) <= precision, or the time budget ends, or Ctrl-C
+    PRUNE(T_R, Gamma)                               # the returned policy keeps what T_R's beliefs use
 
 Algorithm 2 (SAMPLE), iteratively: with trial gap epsilon, L <- V_Gamma(b0), U <- L + epsilon, t <- 0 ::
 
     loop at b:
-        if U(b) - L(b) <= epsilon gamma^-t  (HSVI2)  or  (Vhat(b) <= L and U(b) <= U)  (SARSOP): stop
+        BACKUP(T_R, Gamma, b)                       # as APPL does: b's action choice sees the newest bounds
+        closed <- U(b) - L(b) <= epsilon gamma^-t   (HSVI2)
+        if Vhat(b) <= L and (closed or U(b) <= U)  (SARSOP), or U(b) - L(b) <= epsilon gamma^-t / 2: stop
         a' <- argmax_a Q_U(b, a)                    (ties, as where U is still flat, broken by Q_L)
         z' <- argmax_z p(z | b, a') (U(tau(b,a',z)) - L(tau(b,a',z)) - epsilon gamma^-(t+1))   (HSVI2)
         L' <- max(L, Q_L(b, a')),  U' <- max(U, Q_L(b, a'))
@@ -29,7 +32,13 @@ Algorithm 2 (SAMPLE), iteratively: with trial gap epsilon, L <- V_Gamma(b0), U <
 
 Vhat is SARSOP's learnt prediction of V*(b) (selective deepening): beliefs are binned by their initial
 upper bound and their entropy, and a bin predicts the mean lower bound reached at the beliefs backed up
-in it; a bin with no data predicts nothing (the belief is not deepened for it).
+in it; a bin with no data predicts nothing (the belief is not deepened for it). A predicted improvement
+deepens a trial past closed beliefs down to half the HSVI2 threshold (APPL's limit).
+
+BACKUP keeps a new alpha vector only when it raises V_Gamma(b) by more than ``LOWER_STEP`` (1 - gamma)
+times the precision, which costs V_Gamma(b0) at most that fraction of the precision, or when the rise
+closes b for its trial (trials stop on the kept bound, so such a rise must be kept). The upper bound
+keeps one sawtooth point per belief of T_R: a belief backed up again retires its earlier point.
 
 The trial gap epsilon is ``kappa`` times the current gap at b0 (never below the target precision), so the
 first trials are shallow and later ones deepen as the bounds close. Both bounds stay valid throughout:
@@ -42,7 +51,8 @@ own greedy action argmax_a Q_L(b, a) with observations drawn from p(z | b, a), u
 closes them, followed by lower-bound point backups along the path in reverse. SAMPLE follows the upper
 bound, and where that is loose (a rho-POMDP's FIB corners, or a flat FIB) its beliefs say little about
 what the current policy meets; these trials back up exactly where the policy goes. They get
-``policy_fraction`` of the time while they raise L(b0), less while they do not.
+``policy_fraction`` of the time while they close the gap at b0 at least as fast per second as SAMPLE's
+trials do, less while they do not.
 
 Implementation. T_R is kept between trials (as in the paper): a node holds its belief, P(z | b, a) and
 R(b, a), and caches, for each possible successor tau(b, a, z), the best p(z|b,a) alpha . tau over Gamma
@@ -54,7 +64,12 @@ equal to about 1e-9 relative share one node; past ``MAX_TREE_BYTES`` new beliefs
 
 PRUNE keeps the alpha vectors that are best at some belief of T_R and every vector those continue with
 (each vector records, per observation, the vector its backup chose), so the returned greedy policy
-earns at least the reported lower bound; sawtooth points that the others imply are dropped.
+earns at least the reported lower bound; sawtooth points that the others imply are dropped. Before a
+continuation that is no longer best anywhere is kept for a kept vector k (backed up at b_k with action
+a), k is relinked: after each such z it continues with the kept vector best at tau(b_k, a, z), if the
+plan "a, then the new continuations" is worth at least alpha_k at every state (then V_Gamma <= T_pi
+V_Gamma still holds). Otherwise the chain of superseded vectors grows with every backup on a cycle of
+beliefs (tiger's listen-open-listen), and every backup pays for it.
 """
 
 from __future__ import annotations
@@ -62,6 +77,7 @@ from __future__ import annotations
 import contextlib
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -81,20 +97,30 @@ from armsearch.solvers.base import (
 from armsearch.solvers.qmdp_fib_blind import blind_policy
 from armsearch.solvers.sawtooth import SawtoothUpperBound
 
-#: An alpha vector is only added when it raises the lower bound at its belief by more than this.
+#: An alpha vector is only added when it raises the lower bound at its belief by more than this times
+#: (1 - gamma) times the target precision: the improvements skipped then cost V_Gamma(b0) at most this
+#: fraction of the precision, while the vectors (and their link closure) stop growing once L converges.
+LOWER_STEP = 0.1
+#: ... and never by less than this (relative), where the budget sets no precision.
 LOWER_IMPROVEMENT = 1e-12
 #: Nodes evaluated at most this many prunes ago are renumbered rather than evaluated afresh.
 RENUMBER_DEPTH = 8
+#: Models with at most this many entries A * S^2 keep T dense (small products cost less dense).
+DENSE_DYNAMICS = 250_000
 #: T_R stops growing at about this many bytes (new beliefs then get nodes that are not kept).
 MAX_TREE_BYTES = 512 * 2**20
 NODE_OVERHEAD = 1500  # bytes of Python objects per node, roughly
 #: Actions whose Q_U is this close (relative) to the largest count as tied for a trial's action choice.
 TIE_TOLERANCE = 1e-9
-#: The smallest share of the time for policy trials, and its decay while they do not raise L(b0).
+#: The smallest share of the time for policy trials, and its decay while they close the gap at b0 more
+#: slowly than SAMPLE's trials (then the upper bound is the one that needs the work).
 MIN_POLICY_SHARE = 0.05
 #: Deterministic mode: a prune comparing k (alpha vector, belief) pairs costs this many backups per pair.
 PRUNE_WORK_PER_PAIR = 2e-5
 POLICY_SHARE_DECAY = 0.8
+#: Selective deepening goes on past a closed belief (a better value predicted) until its gap is this
+#: fraction of the trial threshold (APPL's limit).
+DEEPEN_FLOOR = 0.5
 #: Beliefs with the same support whose logarithms agree to this many decimals share one tree node (a
 #: relative rounding: an absolute one would merge b(s) = 1e-14 with 1e-15, and a trial towards a face of
 #: the simplex would then loop on one node).
@@ -134,9 +160,13 @@ class _Dynamics:
         self.rewards = model.rewards  # (A, S)
         self.obs = model.observation_probs  # (A, S', Z)
         self.obs_t = np.ascontiguousarray(np.transpose(model.observation_probs, (0, 2, 1)))  # (A, Z, S')
-        self.transitions = model.transitions
         # rows a * S + s', columns s: T(s' | s, a), so that one product predicts every action
-        self.predictor = sp.csr_array(sp.vstack([sp.csr_array(t.T) for t in model.transitions], format="csr"))
+        predictor = sp.csr_array(sp.vstack([sp.csr_array(t.T) for t in model.transitions], format="csr"))
+        self.transitions: list[sp.csr_array] | np.ndarray = list(model.transitions)
+        self.predictor: sp.csr_array | np.ndarray = predictor
+        if self.n_actions * self.n_states**2 <= DENSE_DYNAMICS:  # dense products cost less when small
+            self.transitions = np.stack([np.asarray(t.todense()) for t in model.transitions])
+            self.predictor = np.asarray(predictor.todense())
         # rho-POMDP reward vectors, each distinct set once with the actions that use it
         self.reward_sets: list[tuple[np.ndarray, np.ndarray]] = []
         self.set_of_action = np.full(self.n_actions, -1, dtype=np.int64)
@@ -199,8 +229,15 @@ class _Node:
     action_stamp: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=np.int64))  # (A,)
     own_version: int = -1
     own_stamp: int = 0
+    point: int = -1  # the stamp of the sawtooth point stored at b (-1: none)
     q_lower: np.ndarray = field(default_factory=lambda: np.empty(0))
     q_upper: np.ndarray = field(default_factory=lambda: np.empty(0))
+
+
+#: ``relink(rows, kept)``: new links (len(rows), Z) for vectors ``rows`` (see :meth:`_LowerBound.keep_closure`).
+Relink = Callable[[np.ndarray, np.ndarray], np.ndarray]
+#: Relinking compares about this many (vector, observation, candidate) scores at once.
+RELINK_CHUNK = 2_000_000
 
 
 class _LowerBound:
@@ -219,6 +256,7 @@ class _LowerBound:
         self._actions = np.array(actions, dtype=np.int64)
         k = self._alphas.shape[0]
         self._links = np.tile(np.arange(k)[:, None], (1, n_obs))  # blind policies continue as themselves
+        self._witness = np.full_like(self._alphas, np.nan)  # the belief each was backed up at (NaN: blind)
         self.size = k
         self.version = 0  # changes when vectors are removed; appending keeps it
         #: for each recent version v, the map from its indices to those of v + 1 (-1: removed) and the
@@ -233,27 +271,46 @@ class _LowerBound:
     def actions(self) -> np.ndarray:
         return self._actions[: self.size]
 
+    @property
+    def links(self) -> np.ndarray:
+        return self._links[: self.size]
+
+    @property
+    def witness(self) -> np.ndarray:
+        return self._witness[: self.size]
+
     def value(self, belief: np.ndarray) -> float:
         return float(np.max(self.alphas @ belief))
 
-    def add(self, alpha: np.ndarray, action: int, links: np.ndarray) -> None:
+    def add(self, alpha: np.ndarray, action: int, links: np.ndarray, belief: np.ndarray) -> None:
         if self.size == self._alphas.shape[0]:
             capacity = 2 * self.size
             self._alphas = np.resize(self._alphas, (capacity, self._alphas.shape[1]))
             self._actions = np.resize(self._actions, capacity)
             self._links = np.resize(self._links, (capacity, self._links.shape[1]))
+            self._witness = np.resize(self._witness, (capacity, self._witness.shape[1]))
         self._alphas[self.size] = alpha
         self._actions[self.size] = action
         self._links[self.size] = links
+        self._witness[self.size] = belief
         self.size += 1
 
-    def keep_closure(self, winners: np.ndarray) -> None:
-        """Keep ``winners`` and every vector they link to, directly or through others."""
+    def keep_closure(self, winners: np.ndarray, relink: Relink | None = None) -> None:
+        """Keep ``winners`` and every vector they link to, directly or through others.
+
+        ``relink(rows, kept)`` may first give vectors ``rows`` new links into ``kept`` (the vectors kept
+        so far, a mask) wherever the plan through the new links is worth at least the vector at every
+        state; only the links it leaves outside ``kept`` are then kept as well.
+        """
         kept = np.zeros(self.size, dtype=bool)
         kept[winners] = True
         frontier = kept.copy()
-        links = self._links[: self.size]
+        links = self._links[: self.size]  # a view: relinking writes through
         while frontier.any():
+            if relink is not None:
+                rows = np.flatnonzero(frontier & ~np.all(kept[links], axis=1))
+                if rows.size:
+                    links[rows] = relink(rows, kept)
             following = np.zeros_like(kept)
             following[links[frontier].ravel()] = True
             frontier = following & ~kept
@@ -267,6 +324,7 @@ class _LowerBound:
         self._alphas[:m] = self._alphas[indices]
         self._actions[:m] = self._actions[indices]
         self._links[:m] = mapping[self._links[indices]]
+        self._witness[:m] = self._witness[indices]
         self.size = m
         self.renumbering[self.version] = (mapping, indices)
         self.renumbering.pop(self.version - RENUMBER_DEPTH, None)
@@ -289,8 +347,9 @@ class _ValuePredictor:
     def _bin(self, initial_upper: float, belief: np.ndarray) -> tuple[int, int]:
         p = belief[belief > 0]
         entropy = float(-(p * np.log(p)).sum())
-        i = int(np.clip((initial_upper - self.low) / self.width * self.bins, 0, self.bins - 1))
-        j = int(np.clip(entropy / self.max_entropy * self.bins, 0, self.bins - 1))
+        last = self.bins - 1
+        i = min(last, max(0, int((initial_upper - self.low) / self.width * self.bins)))
+        j = min(last, max(0, int(entropy / self.max_entropy * self.bins)))
         return i, j
 
     def predict(self, initial_upper: float, belief: np.ndarray) -> float:
@@ -366,10 +425,11 @@ class SARSOPSolver:
                     break
                 started = run.work()
                 path = run.sample(lower, upper)
-                for node in reversed(path):
-                    run.backup(node)
+                for node, threshold in reversed(path[:-1]):  # the last node was just backed up
+                    run.backup(node, threshold=threshold)
                 run.trial_seconds += run.work() - started
-                run.policy_trials(lower, upper, run.work() - started)
+                trial_gain = (upper - lower) - (min(upper, run.root_upper()) - run.lower_value(b0))
+                run.policy_trials(lower, upper, run.work() - started, trial_gain)
                 run.maybe_prune()
                 lower, upper = run.lower_value(b0), min(upper, run.root_upper())
                 if clock.elapsed - last_report >= self.report_interval:
@@ -378,6 +438,8 @@ class SARSOPSolver:
             converged = converged or clock.converged(lower, upper)
         except KeyboardInterrupt:
             clock.interrupted = True
+        with contextlib.suppress(KeyboardInterrupt):
+            run.prune_lower()  # as APPL does at the end: the policy keeps only what T_R's beliefs use
         policy = run.lower.policy()
         # U(b0) can rise a little when sawtooth points are pruned; every value it took was an upper bound
         lower, upper = policy.value(b0), min(upper, run.upper.value(b0))
@@ -562,7 +624,9 @@ class _Run:
     def _refresh_upper(self, node: _Node, actions: np.ndarray, joint: np.ndarray, own: bool) -> None:
         """Bring U at the successors of ``actions`` (and at b itself if ``own``) up to date."""
         upper = self.upper
-        rows = np.flatnonzero(np.isin(node.pair_actions, actions))
+        chosen = np.zeros(self.dyn.n_actions, dtype=bool)
+        chosen[actions] = True
+        rows = np.flatnonzero(chosen[node.pair_actions])
         stamps = np.where(node.action_version[actions] == upper.version, node.action_stamp[actions], 0)
         if own:
             stamps = np.append(stamps, node.own_stamp if node.own_version == upper.version else 0)
@@ -588,30 +652,31 @@ class _Run:
         return node.own_upper
 
     # ------------------------------------------------------------------ Algorithm 2: SAMPLE
-    def sample(self, root_lower: float, root_upper: float) -> list[_Node]:
-        """One trial from b0; returns the path of nodes, root first."""
+    def sample(self, root_lower: float, root_upper: float) -> list[tuple[_Node, float]]:
+        """One trial from b0, backing up each belief as it is reached; returns the path of nodes, root
+        first, each with its trial threshold epsilon gamma^-t."""
         config, gamma = self.config, self.dyn.discount
         precision = self.clock.budget.precision
         epsilon = max(precision, config.kappa * (root_upper - root_lower))
         target_lower = root_lower
         target_upper = root_lower + epsilon
         node = self.nodes[self.root]
-        path: list[_Node] = []
+        path: list[tuple[_Node, float]] = []
         for t in range(config.max_depth + 1):
-            self.evaluate(node)
-            path.append(node)
-            lower = max(node.own_lower, float(node.q_lower.max()))
-            upper_best = float(node.q_upper.max())
-            upper = min(node.own_upper, upper_best)
             threshold = epsilon * gamma ** (-t)
-            if upper - lower <= threshold:
-                break  # HSVI2: the excess uncertainty at b is closed
+            self.backup(node, threshold=threshold)  # on the way down too, as APPL does: b's choice is current
+            path.append((node, threshold))
+            lower = node.own_lower  # V_Gamma(b): a rise too small to keep (lower_step) closes nothing
+            upper = min(node.own_upper, float(node.q_upper.max()))
+            closed = upper - lower <= threshold  # HSVI2: the excess uncertainty at b is closed
+            if closed and (not config.selective_deepening or upper - lower <= DEEPEN_FLOOR * threshold):
+                break
             if config.selective_deepening:
                 predicted = self.predictor.predict(float(self.initial_corners @ node.belief), node.belief)
             else:
                 predicted = lower
-            if t > 0 and predicted <= target_lower and upper <= target_upper:
-                break  # SARSOP: both targets met here, and no better value is predicted
+            if predicted <= target_lower and (closed or (t > 0 and upper <= target_upper)):
+                break  # SARSOP: no better value is predicted, and b is closed or both targets are met
             if t == config.max_depth or self.clock.out_of_time():
                 break
             # argmax_a Q_U(b, a), ties (as where U is still flat) broken by Q_L
@@ -634,44 +699,47 @@ class _Run:
         self.max_trial_depth = max(self.max_trial_depth, len(path) - 1)
         return path
 
-    def policy_trials(self, root_lower: float, root_upper: float, trial_seconds: float) -> None:
+    def policy_trials(self, root_lower: float, root_upper: float, trial_seconds: float, trial_gain: float) -> None:
         """Policy trials for a share of the time: ``share / (1 - share)`` times the last trial's seconds.
 
-        The share is ``policy_fraction`` while these trials raise L(b0), and decays towards
-        ``MIN_POLICY_SHARE`` while they do not (the lower bound is then closed, or the upper bound is the
-        one that needs the work).
+        The share is ``policy_fraction`` while these trials close the gap at b0 (raise L(b0)) at least as
+        fast per second as the last SAMPLE trial did (it closed ``trial_gain`` in ``trial_seconds``), and
+        decays towards ``MIN_POLICY_SHARE`` while they do not (the lower bound is then closed, or the
+        upper bound is the one that needs the work).
         """
         share = self.policy_share
         if share <= 0.0:
             return
         self._policy_credit += trial_seconds * share / (1.0 - share)
         root = self.nodes[self.root]
-        before = root.own_lower
+        before, start = root.own_lower, self.work()
         while self._policy_credit > 0.0 and not self.clock.out_of_time():
             started = self.work()
-            for node in reversed(self.lower_trial(root_lower, root_upper)):
-                self.backup(node, with_upper=False)
+            for node, threshold in reversed(self.lower_trial(root_lower, root_upper)):
+                self.backup(node, with_upper=False, threshold=threshold)
             spent = self.work() - started
             self._policy_credit -= spent
             self.policy_seconds += spent
             self.policy_count += 1
         self.evaluate(root, with_upper=False)
-        if root.own_lower > before + LOWER_IMPROVEMENT * max(1.0, abs(before)):
+        gain, spent = root.own_lower - before, self.work() - start
+        if gain > 0.0 and gain * trial_seconds >= trial_gain * spent:
             self.policy_share = self.config.policy_fraction
         else:
             self.policy_share = max(min(MIN_POLICY_SHARE, self.config.policy_fraction), POLICY_SHARE_DECAY * share)
 
-    def lower_trial(self, root_lower: float, root_upper: float) -> list[_Node]:
-        """Follow the lower bound's greedy action, observations drawn at random, to a closed belief."""
+    def lower_trial(self, root_lower: float, root_upper: float) -> list[tuple[_Node, float]]:
+        """Follow the lower bound's greedy action, observations drawn at random, to a closed belief; the
+        path as :meth:`sample` returns it."""
         gamma = self.dyn.discount
         epsilon = max(self.clock.budget.precision, self.config.kappa * (root_upper - root_lower))
         node = self.nodes[self.root]
-        path: list[_Node] = []
+        path: list[tuple[_Node, float]] = []
         for t in range(self.config.max_depth + 1):
             self.evaluate(node, with_upper=False)
-            path.append(node)
-            lower = max(node.own_lower, float(node.q_lower.max()))
-            if self.own_upper(node) - lower <= epsilon * gamma ** (-t) or t == self.config.max_depth:
+            threshold = epsilon * gamma ** (-t)
+            path.append((node, threshold))
+            if self.own_upper(node) - node.own_lower <= threshold or t == self.config.max_depth:
                 break
             a = int(np.argmax(node.q_lower))
             rows = slice(node.starts[a], node.starts[a + 1])
@@ -681,26 +749,41 @@ class _Run:
         return path
 
     # ------------------------------------------------------------------ BACKUP
-    def backup(self, node: _Node, with_upper: bool = True) -> None:
-        """Point backup of Gamma at b (Pineau et al. 2003) and one-step lookahead of U at b."""
+    def lower_step(self, value: float) -> float:
+        """The least rise of the lower bound at a belief that earns a new alpha vector."""
+        return max(LOWER_STEP * self.clock.budget.precision * (1.0 - self.dyn.discount),
+                   LOWER_IMPROVEMENT * max(1.0, abs(value)))
+
+    def backup(self, node: _Node, with_upper: bool = True, threshold: float = 0.0) -> None:
+        """Point backup of Gamma at b (Pineau et al. 2003) and one-step lookahead of U at b.
+
+        The new alpha vector is kept when it raises V_Gamma(b) by more than :meth:`lower_step`, or when
+        it closes b for the trial (U(b) - L(b) <= ``threshold``, its trial threshold): trials stop on the
+        kept lower bound, so a rise that closes b must be kept, however small.
+        """
         self.evaluate(node, with_upper)
         belief = node.belief
         a = int(np.argmax(node.q_lower))
         current = node.own_lower
         q_lower = float(node.q_lower[a])
-        if q_lower > current + LOWER_IMPROVEMENT * max(1.0, abs(current)):
+        upper = min(node.own_upper, float(node.q_upper.max())) if with_upper else node.own_upper
+        closes = upper - q_lower <= threshold < upper - current
+        if q_lower > current + self.lower_step(current) or (closes and q_lower > current):
             reward = self.dyn.reward_vector(belief, a)
             # one alpha vector per observation: the best at the successor, any (the first) where impossible
             chosen = np.zeros(self.dyn.n_obs, dtype=np.int64)
             rows = slice(node.starts[a], node.starts[a + 1])
             chosen[node.pairs[rows] - a * self.dyn.n_obs] = node.best[rows]
             alpha = reward + self.dyn.discount * self.dyn.backproject(a, self.lower.alphas[chosen])
-            self.lower.add(alpha, a, chosen)
+            self.lower.add(alpha, a, chosen, belief)
             node.own_lower, node.own_best = q_lower, self.lower.size - 1
         if with_upper:
             q_upper = float(node.q_upper.max())
             if q_upper < node.own_upper:
-                self.upper.update(belief, q_upper, current=node.own_upper)
+                stamp = self.upper.stamp
+                self.upper.update(belief, q_upper, current=node.own_upper, replaces=node.point)
+                if self.upper.stamp > stamp:
+                    node.point = stamp
                 node.own_upper = q_upper
         if self.config.selective_deepening:
             self.predictor.learn(float(self.initial_corners @ belief), belief, max(current, q_lower))
@@ -728,11 +811,55 @@ class _Run:
     def prune(self) -> None:
         """Drop alpha vectors that are maximal at no belief of T_R (b0 is one) and that no kept vector
         continues with, then sawtooth points that the others imply."""
+        self.prune_lower()
+        self.upper.prune()
+
+    def prune_lower(self) -> None:
+        """Keep the alpha vectors maximal at some belief of T_R and their (relinked) link closure."""
         beliefs = self._beliefs[: len(self.nodes)]
         alphas = self.lower.alphas
         winners = np.zeros(self.lower.size, dtype=bool)
         step = max(1, 2_000_000 // max(1, self.lower.size))
         for start in range(0, beliefs.shape[0], step):
             winners[np.argmax(beliefs[start:start + step] @ alphas.T, axis=1)] = True
-        self.lower.keep_closure(np.flatnonzero(winners))
-        self.upper.prune()
+        self.lower.keep_closure(np.flatnonzero(winners), self.relink)
+
+    def relink(self, rows: np.ndarray, kept: np.ndarray) -> np.ndarray:
+        """New links for the vectors ``rows`` (a :data:`Relink`): after each observation z whose vector is
+        not ``kept``, the kept vector best at tau(b_k, a_k, z) (b_k the belief vector k was backed up
+        at), provided the plan "a_k, then the new links" is worth at least alpha_k at every state:
+        alpha_k <= r_k + gamma sum_z M_{a,z} alpha_{new z} keeps V_Gamma <= T_pi V_Gamma. Vectors for
+        which that fails keep their links."""
+        lower, dyn = self.lower, self.dyn
+        links = lower.links[rows].copy()
+        candidates = np.flatnonzero(kept)
+        candidate_t = np.ascontiguousarray(lower.alphas[candidates].T)  # (S, C)
+        actions, witness = lower.actions[rows], lower.witness[rows]
+        step = max(1, RELINK_CHUNK // max(1, dyn.n_obs * candidates.size))
+        for a in np.unique(actions):
+            for start in range(0, rows.size, step):
+                chunk = np.flatnonzero(actions[start:start + step] == a) + start
+                chunk = chunk[np.isfinite(witness[chunk, 0])]  # blind vectors continue as themselves
+                if chunk.size:
+                    links[chunk] = self._relinked(int(a), witness[chunk], links[chunk], rows[chunk], kept,
+                                                  candidates, candidate_t)
+        return links
+
+    def _relinked(self, a: int, beliefs: np.ndarray, links: np.ndarray, rows: np.ndarray, kept: np.ndarray,
+                  candidates: np.ndarray, candidate_t: np.ndarray) -> np.ndarray:
+        """:meth:`relink` for vectors ``rows`` of one action ``a`` backed up at ``beliefs`` (n, S)."""
+        dyn, lower = self.dyn, self.lower
+        predicted = (dyn.transitions[a].T @ beliefs.T).T  # (n, S): P(s' | b, a)
+        successors = predicted[:, None, :] * dyn.obs_t[a][None]  # (n, Z, S): P(s', z | b, a)
+        best = candidates[np.argmax(successors @ candidate_t, axis=2)]  # (n, Z)
+        new = np.where(kept[links], links, best)
+        if dyn.set_of_action[a] < 0:
+            rewards = np.broadcast_to(dyn.rewards[a], beliefs.shape)
+        else:
+            rewards = np.stack([dyn.reward_vector(b, a) for b in beliefs])
+        weighted = np.einsum("tz,nzt->nt", dyn.obs[a], lower.alphas[new])  # sum_z O(z|s',a) alpha_z(s')
+        plan = rewards + dyn.discount * (dyn.transitions[a] @ weighted.T).T
+        alphas = lower.alphas[rows]
+        tolerance = 1e-12 * np.maximum(1.0, np.abs(alphas).max(axis=1, keepdims=True))
+        worth = np.all(plan >= alphas - tolerance, axis=1)
+        return np.where(worth[:, None], new, links)

@@ -39,6 +39,8 @@ _CHUNK_ELEMENTS = 250_000
 #: the branch and bound still runs one call in DENSE_RECHECK to measure the fraction.
 DENSE_SURVIVAL = 0.6
 DENSE_RECHECK = 16
+#: Queries of at most this many (query x point x state) elements are always computed densely.
+SMALL_DENSE = 4096
 
 
 def fib_corners(model: TabularPOMDP) -> np.ndarray:
@@ -166,6 +168,9 @@ class SawtoothUpperBound:
         if n <= first:
             return base - best
         m = beliefs.shape[0]
+        if m * (n - first) * beliefs.shape[1] <= SMALL_DENSE:
+            # a small query: one dense pass costs less than the branch and bound's bookkeeping
+            return base - np.maximum(best, self._dense_corrections(beliefs, first))
         self._calls += 1
         if self._survival > DENSE_SURVIVAL and self._calls % DENSE_RECHECK:
             # nearly every pair would be examined exactly: all at once, without gathering rows
@@ -190,12 +195,15 @@ class SawtoothUpperBound:
         return base - best
 
     # ------------------------------------------------------------------ updates
-    def update(self, belief: np.ndarray, value: float, current: float | None = None) -> bool:
+    def update(self, belief: np.ndarray, value: float, current: float | None = None,
+               replaces: int = -1) -> bool:
         """Record that V*(belief) <= value; returns whether the bound changed.
 
         A (near-)corner belief lowers that corner's value; any other belief is stored as a point,
         but only when it lowers the bound there (below ``current`` when given: a known upper bound at
-        the belief that is at most U(belief), saving its evaluation).
+        the belief that is at most U(belief), saving its evaluation). ``replaces``: the stamp of an
+        earlier point at the same belief (``stamp - 1`` after its update), which the new one implies
+        and which is retired at once (a belief then holds one point however often it is backed up).
         """
         belief = np.asarray(belief, dtype=float)
         value = float(value)
@@ -211,6 +219,8 @@ class SawtoothUpperBound:
             self.version += 1
             self._refresh_excess()
             return True
+        if replaces >= 0:
+            self._retire(replaces)
         if self._n == self._capacity:
             self._grow()
         k = self._n
@@ -336,6 +346,14 @@ class SawtoothUpperBound:
         with np.errstate(invalid="ignore"):
             ratio = np.fmin.reduce(belief[:, None] * self._inverse_t[:, indices], axis=0)
         return float(belief @ self.corners + min(0.0, float(np.min(ratio * self._excess[indices]))))
+
+    def _retire(self, stamp: int) -> None:
+        """Make the point added at ``stamp`` (if still stored) contribute nothing: its value becomes
+        c . b_i, so its term is zero now, and it is dropped at the next corner change or prune."""
+        i = int(np.searchsorted(self._seq[: self._n], stamp))
+        if i < self._n and self._seq[i] == stamp:
+            self._values[i] = self._points[i] @ self.corners
+            self._excess[i] = 0.0
 
     def _refresh_excess(self) -> None:
         n = self._n
