@@ -328,6 +328,39 @@ def test_sawtooth_retired_point_leaves_the_bound_to_its_successor() -> None:
     np.testing.assert_allclose(bound.values(np.array([middle, near])), after, atol=1e-12)
 
 
+def test_sawtooth_lower_corners_only_lowers() -> None:
+    bound = SawtoothUpperBound(np.array([10.0, 20.0]))
+    assert bound.update(np.array([0.5, 0.5]), 13.0)
+    version = bound.version
+    assert not bound.lower_corners(np.array([11.0, 20.0]))  # would raise a corner: nothing changes
+    assert bound.version == version and list(bound.corners) == [10.0, 20.0]
+    assert bound.lower_corners(np.array([11.0, 14.0]))
+    assert list(bound.corners) == [10.0, 14.0] and bound.version == version + 1
+    assert bound.n_points == 0 and bound.value(np.array([0.5, 0.5])) == pytest.approx(12.0)  # corners imply it
+
+
+def test_corner_updates_tighten_the_corners_and_stay_above_v_star() -> None:
+    """HSVI2's corner backups: on tiger the FIB corners (about 98) fall towards V*(e_s) (about 28.4,
+    a door opened when the tiger's side is known, then b0 again) and never below it."""
+    model = tiger()
+    exact = ExactValueIteration().solve(model, Budget(time_s=30.0, precision=1e-4))
+    at_corners = exact.policy.alphas.max(axis=0)  # <= V*(e_s), within the exact solver's epsilon of it
+    seen: list[np.ndarray] = []
+    original = sarsop._Run.backup_corners
+
+    def recording(self: sarsop._Run) -> None:
+        original(self)
+        seen.append(self.upper.corners.copy())
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(sarsop._Run, "backup_corners", recording)
+        result = SARSOPSolver().solve(model, Budget(time_s=10.0, precision=1e-3))
+    assert result.converged and seen
+    for corners in seen:
+        assert np.all(corners >= at_corners - 1e-9)
+    assert np.all(seen[-1] < fib_corners(model) - 10.0)
+
+
 def _tiger_history(**options: float) -> tuple[list[Progress], object]:
     events: list[Progress] = []
     result = SARSOPSolver(report_interval=0.0, **options).solve(tiger(), Budget(time_s=10.0, precision=1e-3),

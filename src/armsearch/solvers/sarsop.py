@@ -14,6 +14,7 @@ Algorithm 1 (SARSOP), as implemented by :meth:`SARSOPSolver.solve`::
         for b in reversed(path): BACKUP(T_R, Gamma, b)   # lower: point backup; upper: one-step lookahead
         POLICY-TRIALS(T_R, Gamma)                    # not in the paper: see below
         every so often: PRUNE(T_R, Gamma)
+        every so often: U(e_s) <- max_a [R(s,a) + gamma sum_z P(z|s,a) U(tau(e_s,a,z))] for every s
     until U(b0) - L(b0) <= precision, or the time budget ends, or Ctrl-C
     PRUNE(T_R, Gamma)                               # the returned policy keeps what T_R's beliefs use
 
@@ -38,7 +39,10 @@ deepens a trial past closed beliefs down to half the HSVI2 threshold (APPL's lim
 BACKUP keeps a new alpha vector only when it raises V_Gamma(b) by more than ``LOWER_STEP`` (1 - gamma)
 times the precision, which costs V_Gamma(b0) at most that fraction of the precision, or when the rise
 closes b for its trial (trials stop on the kept bound, so such a rise must be kept). The upper bound
-keeps one sawtooth point per belief of T_R: a belief backed up again retires its earlier point.
+keeps one sawtooth point per belief of T_R: a belief backed up again retires its earlier point. The
+corner values (FIB's at first) get HSVI2's corner update, a one-step lookahead on U at every corner
+belief at once, for about ``CORNER_FRACTION`` of the work while it lowers corners (less while it does
+not): corners are rarely reached by trials, yet the sawtooth interpolates every belief towards them.
 
 The trial gap epsilon is ``kappa`` times the current gap at b0 (never below the target precision), so the
 first trials are shallow and later ones deepen as the bounds close. Both bounds stay valid throughout:
@@ -105,6 +109,10 @@ LOWER_STEP = 0.1
 LOWER_IMPROVEMENT = 1e-12
 #: Nodes evaluated at most this many prunes ago are renumbered rather than evaluated afresh.
 RENUMBER_DEPTH = 8
+#: Corner updates get about this fraction of the work while they lower corners.
+CORNER_FRACTION = 0.1
+#: A corner update handles about this many (state, action, observation, state) entries at once.
+CORNER_CHUNK = 2_000_000
 #: Models with at most this many entries A * S^2 keep T dense (small products cost less dense).
 DENSE_DYNAMICS = 250_000
 #: T_R stops growing at about this many bytes (new beliefs then get nodes that are not kept).
@@ -431,6 +439,7 @@ class SARSOPSolver:
                 trial_gain = (upper - lower) - (min(upper, run.root_upper()) - run.lower_value(b0))
                 run.policy_trials(lower, upper, run.work() - started, trial_gain)
                 run.maybe_prune()
+                run.maybe_backup_corners()
                 lower, upper = run.lower_value(b0), min(upper, run.root_upper())
                 if clock.elapsed - last_report >= self.report_interval:
                     clock.report(lower, upper, run.lower.size, progress)
@@ -456,7 +465,8 @@ class SARSOPSolver:
                    "backups": float(run.backups), "tree_beliefs": float(len(run.nodes)),
                    "trials": float(clock.iteration), "trial_seconds": run.trial_seconds,
                    "policy_trials": float(run.policy_count), "policy_seconds": run.policy_seconds,
-                   "prune_seconds": run.prune_seconds, "max_trial_depth": float(run.max_trial_depth)},
+                   "prune_seconds": run.prune_seconds, "corner_updates": float(run.corner_updates),
+                   "corner_seconds": run.corner_seconds, "max_trial_depth": float(run.max_trial_depth)},
         )
 
 
@@ -488,6 +498,10 @@ class _Run:
         self.policy_share = config.policy_fraction
         self._policy_credit = 0.0
         self.prune_seconds = 0.0
+        self.corner_seconds = 0.0
+        self.corner_updates = 0
+        self._corner_wait = 0.0
+        self._corner_due = self.work()
         self._last_prune_cost = 0.0
         self._last_prune_end = self.work()
 
@@ -813,6 +827,41 @@ class _Run:
         continues with, then sawtooth points that the others imply."""
         self.prune_lower()
         self.upper.prune()
+
+    def maybe_backup_corners(self) -> None:
+        """Corner updates for about ``CORNER_FRACTION`` of the work, half as often after each one that
+        lowers no corner."""
+        if self.work() < self._corner_due:
+            return
+        version, started = self.upper.version, time.perf_counter()
+        self.backup_corners()
+        cost = float(self.dyn.n_states) if self.config.deterministic else time.perf_counter() - started
+        self.corner_seconds += time.perf_counter() - started
+        self.corner_updates += 1
+        wait = cost / CORNER_FRACTION
+        self._corner_wait = wait if self.upper.version != version else max(wait, 2.0 * self._corner_wait)
+        self._corner_due = self.work() + self._corner_wait
+
+    def backup_corners(self) -> None:
+        """HSVI2's corner update: U(e_s) <- max_a [R(s, a) + gamma sum_z P(z | s, a) U(tau(e_s, a, z))]
+        at every corner belief e_s at once (the sawtooth then interpolates towards tighter corners)."""
+        dyn, n_s = self.dyn, self.dyn.n_states
+        predictor = self.dyn.predictor
+        values = np.empty(n_s)
+        step = max(1, CORNER_CHUNK // (dyn.n_actions * dyn.n_obs * n_s))
+        for start in range(0, n_s, step):
+            states = np.arange(start, min(n_s, start + step))
+            columns = predictor[:, states]
+            columns = columns.toarray() if sp.issparse(columns) else columns
+            predicted = np.transpose(columns.reshape(dyn.n_actions, n_s, states.size), (2, 0, 1))  # (m, A, S')
+            joint = predicted[:, :, None, :] * dyn.obs_t[None]  # (m, A, Z, S'): P(s', z | s, a)
+            probs = joint.sum(axis=3)
+            possible = probs > IMPOSSIBLE_BELOW
+            future = np.zeros_like(probs)
+            future[possible] = self.upper.values(joint[possible] / probs[possible][:, None])
+            q = self.model.reward_upper[:, states].T + dyn.discount * (probs * future).sum(axis=2)  # (m, A)
+            values[states] = q.max(axis=1)
+        self.upper.lower_corners(values)
 
     def prune_lower(self) -> None:
         """Keep the alpha vectors maximal at some belief of T_R and their (relinked) link closure."""

@@ -240,6 +240,16 @@ class SawtoothUpperBound:
         self._added_since_prune += 1
         return True
 
+    def lower_corners(self, values: np.ndarray) -> bool:
+        """Record that V*(e_s) <= values[s] at every corner; returns whether any corner fell."""
+        fall = np.asarray(values, dtype=float) < self.corners - IMPROVEMENT_TOLERANCE * self._scale
+        if not fall.any():
+            return False
+        self.corners[fall] = values[fall]
+        self.version += 1
+        self._refresh_excess()
+        return True
+
     def backup_value(self, model: TabularPOMDP, belief: np.ndarray) -> tuple[float, np.ndarray]:
         """One-step lookahead on U: ``(max_a Q_U(b, a), Q_U(b, .) of shape (A,))``.
 
