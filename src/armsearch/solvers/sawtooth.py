@@ -38,6 +38,8 @@ _CHUNK_ELEMENTS = 250_000
 #: Above this fraction of pairs surviving the cheap bound, every pair is computed densely (no gathers);
 #: the branch and bound still runs one call in DENSE_RECHECK to measure the fraction.
 DENSE_SURVIVAL = 0.6
+#: fib_corners iterates with dense arrays when A * Z * S^2 is at most this.
+DENSE_FIB = 1_000_000
 DENSE_RECHECK = 16
 #: Queries of at most this many (query x point x state) elements are always computed densely.
 SMALL_DENSE = 4096
@@ -58,6 +60,8 @@ def fib_corners(model: TabularPOMDP) -> np.ndarray:
     stacked_t = sp.csr_array(sp.vstack(model.transitions, format="csr"))  # rows a * S + s
     stacked_m = sp.csr_array(sp.vstack([m for per_action in model.successor_matrices for m in per_action],
                                        format="csr"))  # rows (a * Z + z) * S + s
+    if n_a * n_z * n_s * n_s <= DENSE_FIB:  # small: dense products cost less than sparse ones
+        stacked_t, stacked_m = stacked_t.toarray(), stacked_m.toarray()
     scale = max(1.0, float(np.max(np.abs(rewards))) / (1.0 - gamma))
 
     def fixed_point(step, q: np.ndarray) -> np.ndarray:
