@@ -238,6 +238,7 @@ class _Node:
     own_version: int = -1
     own_stamp: int = 0
     point: int = -1  # the stamp of the sawtooth point stored at b (-1: none)
+    cell: tuple[int, int] = (0, 0)  # its bin for selective deepening
     q_lower: np.ndarray = field(default_factory=lambda: np.empty(0))
     q_upper: np.ndarray = field(default_factory=lambda: np.empty(0))
 
@@ -352,7 +353,8 @@ class _ValuePredictor:
         self.sums = np.zeros((bins, bins))
         self.counts = np.zeros((bins, bins))
 
-    def _bin(self, initial_upper: float, belief: np.ndarray) -> tuple[int, int]:
+    def cell(self, initial_upper: float, belief: np.ndarray) -> tuple[int, int]:
+        """The bin of a belief with this initial upper bound (a node keeps its own)."""
         p = belief[belief > 0]
         entropy = float(-(p * np.log(p)).sum())
         last = self.bins - 1
@@ -360,12 +362,12 @@ class _ValuePredictor:
         j = min(last, max(0, int(entropy / self.max_entropy * self.bins)))
         return i, j
 
-    def predict(self, initial_upper: float, belief: np.ndarray) -> float:
-        i, j = self._bin(initial_upper, belief)
+    def predict(self, cell: tuple[int, int]) -> float:
+        i, j = cell
         return self.sums[i, j] / self.counts[i, j] if self.counts[i, j] else -math.inf
 
-    def learn(self, initial_upper: float, belief: np.ndarray, value: float) -> None:
-        i, j = self._bin(initial_upper, belief)
+    def learn(self, cell: tuple[int, int], value: float) -> None:
+        i, j = cell
         self.sums[i, j] += value
         self.counts[i, j] += 1
 
@@ -525,7 +527,8 @@ class _Run:
                      best=np.zeros(n, dtype=np.int64),
                      child_upper=joint[pairs] @ self.upper.corners / flat_probs[pairs],  # U <= corners
                      action_version=np.full(self.dyn.n_actions, -1, dtype=np.int64),
-                     action_stamp=np.zeros(self.dyn.n_actions, dtype=np.int64))
+                     action_stamp=np.zeros(self.dyn.n_actions, dtype=np.int64),
+                     cell=self.predictor.cell(float(self.initial_corners @ belief), belief))
 
     def _add(self, node: _Node, key: bytes) -> int:
         if len(self.nodes) == self._beliefs.shape[0]:
@@ -686,7 +689,7 @@ class _Run:
             if closed and (not config.selective_deepening or upper - lower <= DEEPEN_FLOOR * threshold):
                 break
             if config.selective_deepening:
-                predicted = self.predictor.predict(float(self.initial_corners @ node.belief), node.belief)
+                predicted = self.predictor.predict(node.cell)
             else:
                 predicted = lower
             if predicted <= target_lower and (closed or (t > 0 and upper <= target_upper)):
@@ -800,7 +803,7 @@ class _Run:
                     node.point = stamp
                 node.own_upper = q_upper
         if self.config.selective_deepening:
-            self.predictor.learn(float(self.initial_corners @ belief), belief, max(current, q_lower))
+            self.predictor.learn(node.cell, max(current, q_lower))
         self.backups += 1
 
     # ------------------------------------------------------------------ PRUNE
