@@ -328,6 +328,24 @@ def test_sawtooth_retired_point_leaves_the_bound_to_its_successor() -> None:
     np.testing.assert_allclose(bound.values(np.array([middle, near])), after, atol=1e-12)
 
 
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(random_models(max_states=4, max_actions=3, max_observations=2, discount=0.5))
+def test_every_report_brackets_the_exact_value_and_the_policy_earns_the_lower_bound(model: TabularPOMDP) -> None:
+    """At every reported iteration L(b0) <= V*(b0) <= U(b0) (V* from the enumerated belief tree, to
+    within its tail), U never rises, and the returned policy's exact value is at least L(b0)."""
+    events: list[Progress] = []
+    result = SARSOPSolver(report_interval=0.0).solve(model, Budget(time_s=0.5, precision=1e-4), events.append)
+    horizon = max(4, int(math.log(3e4) / math.log(max(2, model.n_actions * model.n_observations))))
+    tail = model.discount**horizon * float(np.max(np.abs(model.rewards))) / (1 - model.discount)
+    exact = _finite_horizon_value(model, horizon)
+    for event in events:
+        assert event.lower <= event.upper + 1e-9
+        assert event.lower <= exact + tail + 1e-9 and event.upper >= exact - tail - 1e-9
+    assert all(b.upper <= a.upper + 1e-9 for a, b in itertools.pairwise(events))
+    value = exact_policy_value(model, result.policy, tolerance=1e-2)
+    assert value.value + value.error_bound >= result.lower - 1e-9
+
+
 def test_sawtooth_lower_corners_only_lowers() -> None:
     bound = SawtoothUpperBound(np.array([10.0, 20.0]))
     assert bound.update(np.array([0.5, 0.5]), 13.0)

@@ -175,6 +175,9 @@ class _Dynamics:
         if self.n_actions * self.n_states**2 <= DENSE_DYNAMICS:  # dense products cost less when small
             self.transitions = np.stack([np.asarray(t.todense()) for t in model.transitions])
             self.predictor = np.asarray(predictor.todense())
+        #: T_a^T for each action: ``transitions_t[a] @ b`` is P(s' | b, a)
+        self.transitions_t = [sp.csr_array(t.T) if sp.issparse(t) else np.ascontiguousarray(t.T)
+                              for t in self.transitions]
         # rho-POMDP reward vectors, each distinct set once with the actions that use it
         self.reward_sets: list[tuple[np.ndarray, np.ndarray]] = []
         self.set_of_action = np.full(self.n_actions, -1, dtype=np.int64)
@@ -688,10 +691,7 @@ class _Run:
             closed = upper - lower <= threshold  # HSVI2: the excess uncertainty at b is closed
             if closed and (not config.selective_deepening or upper - lower <= DEEPEN_FLOOR * threshold):
                 break
-            if config.selective_deepening:
-                predicted = self.predictor.predict(node.cell)
-            else:
-                predicted = lower
+            predicted = self.predictor.predict(node.cell) if config.selective_deepening else lower
             if predicted <= target_lower and (closed or (t > 0 and upper <= target_upper)):
                 break  # SARSOP: no better value is predicted, and b is closed or both targets are met
             if t == config.max_depth or self.clock.out_of_time():
@@ -901,7 +901,7 @@ class _Run:
                   candidates: np.ndarray, candidate_t: np.ndarray) -> np.ndarray:
         """:meth:`relink` for vectors ``rows`` of one action ``a`` backed up at ``beliefs`` (n, S)."""
         dyn, lower = self.dyn, self.lower
-        predicted = (dyn.transitions[a].T @ beliefs.T).T  # (n, S): P(s' | b, a)
+        predicted = (dyn.transitions_t[a] @ beliefs.T).T  # (n, S): P(s' | b, a)
         successors = predicted[:, None, :] * dyn.obs_t[a][None]  # (n, Z, S): P(s', z | b, a)
         best = candidates[np.argmax(successors @ candidate_t, axis=2)]  # (n, Z)
         new = np.where(kept[links], links, best)
