@@ -74,6 +74,7 @@ class Trace:
     wall_s: float = math.nan
     note: str = ""
     gaps: list[float] | None = None  # the solver's own gap per point where it prints one (APPL's Precision)
+    counts: dict[str, int] = field(default_factory=dict)  # trials, backups, alphas at the end of the run
 
     def time_to(self, gap: float) -> float | None:
         """The first reported time with a gap <= ``gap`` (upper - lower unless ``gaps`` is given), or None."""
@@ -125,7 +126,8 @@ def _trace_json(trace: Trace, keep: int = 400) -> dict[str, object]:
     points = trace.points[::step]
     if trace.points and points[-1] != trace.points[-1]:
         points.append(trace.points[-1])
-    return {"solver": trace.solver, "wall_s": trace.wall_s, "note": trace.note, "points": points}
+    return {"solver": trace.solver, "wall_s": trace.wall_s, "note": trace.note, "counts": trace.counts,
+            "points": points}
 
 
 # ---------------------------------------------------------------------------------------------- problems
@@ -184,21 +186,27 @@ def run_ours(model: TabularPOMDP, budget_s: float, target: float) -> Trace:
     started = time.perf_counter()
     result = SARSOPSolver(report_interval=TIME_FLOOR).solve(model, Budget(time_s=budget_s, precision=target))
     trace = Trace("ours", [(p.seconds, p.lower, p.upper) for p in result.history], time.perf_counter() - started)
-    trace.note = f"{int(result.stats.get('backups', 0))} backups, {int(result.stats.get('alphas', 0))} alphas"
+    trace.counts = {key: int(result.stats.get(key, 0)) for key in ("trials", "backups", "alphas")}
+    trace.note = f"{trace.counts['trials']} trials, {trace.counts['backups']} backups, {trace.counts['alphas']} alphas"
     return trace
 
 
-APPL_ROW = re.compile(r"^\s*([\d.]+)\s+\d+\s+\d+\s+(-?[\d.eE+-]+)\s+(-?[\d.eE+-]+)\s+(-?[\d.eE+-]+)\s+\d+\s+\d+\s*$")
+#: time, #Trial, #Backup, LBound, UBound, Precision, #Alphas, #Beliefs
+_NUMBER = r"(-?[\d.eE+-]+)"
+APPL_ROW = re.compile(rf"^\s*([\d.]+)\s+(\d+)\s+(\d+)\s+{_NUMBER}\s+{_NUMBER}\s+{_NUMBER}\s+(\d+)\s+\d+\s*$")
 APPL_SETUP = re.compile(r"(loading|initialization) time\s*:\s*([\d.]+)s")
 
 
-def parse_appl(stdout: str) -> tuple[list[tuple[float, float, float]], list[float], str]:
+def parse_appl(stdout: str) -> tuple[list[tuple[float, float, float]], list[float], str, dict[str, int]]:
     """APPL's progress table as (time, LBound, UBound) rows, its Precision column (the gap, printed with
-    more digits than U - L of the rounded bounds) and its loading/initialisation times."""
+    more digits than U - L of the rounded bounds), its loading/initialisation times and its last row's
+    trials, backups and alpha vectors."""
     rows = [m for m in map(APPL_ROW.match, stdout.splitlines()) if m]
-    points = [(float(m.group(1)), float(m.group(2)), float(m.group(3))) for m in rows]
+    points = [(float(m.group(1)), float(m.group(4)), float(m.group(5))) for m in rows]
     setup = ", ".join(f"{what} {seconds} s" for what, seconds in APPL_SETUP.findall(stdout))
-    return points, [float(m.group(4)) for m in rows], setup
+    counts = ({"trials": int(rows[-1].group(2)), "backups": int(rows[-1].group(3)), "alphas": int(rows[-1].group(7))}
+              if rows else {})
+    return points, [float(m.group(6)) for m in rows], setup, counts
 
 
 def run_appl(binary: str, path: Path, budget_s: float) -> Trace:
@@ -212,11 +220,11 @@ def run_appl(binary: str, path: Path, budget_s: float) -> Trace:
                                        timeout=2 * budget_s + 300)
         except subprocess.TimeoutExpired:
             return Trace("APPL", [], time.perf_counter() - started, "killed: no end within 2 x budget + 300 s")
-        points, gaps, setup = parse_appl(completed.stdout)
+        points, gaps, setup, counts = parse_appl(completed.stdout)
         note = setup if completed.returncode == 0 else f"exit {completed.returncode}; {setup}"
         if not points:
             note += "; no progress rows: " + (completed.stderr or completed.stdout)[-200:].replace("\n", " ")
-        return Trace("APPL", points, time.perf_counter() - started, note, gaps)
+        return Trace("APPL", points, time.perf_counter() - started, note, gaps, counts)
 
 
 def find_appl() -> str | None:
@@ -259,7 +267,7 @@ def _f(value: float | None, digits: str = ".4g") -> str:
 def closing_table(outcomes: list[Outcome], budget_s: float) -> Table:
     table = Table(title=f"Time to the target gap on V(b0) (1e-3 x max(1, |LB|)), budget {budget_s:g} s each")
     for column in ("problem", "states", "target gap", "ours s", "APPL s", "ours / APPL", "our [L, U]",
-                   "APPL [L, U]"):
+                   "APPL [L, U]", "trials ours / APPL", "backups ours / APPL", "vectors ours / APPL"):
         table.add_column(column, justify="right")
     for o in outcomes:
         row = o.row()
@@ -271,8 +279,14 @@ def closing_table(outcomes: list[Outcome], budget_s: float) -> Table:
                       _f(ours_t, ".3f") if ours_t is not None else "[red]not reached[/]",
                       _f(row["appl_s_to_target"], ".3f"), _f(row["ratio"], ".2f"),
                       f"[{ours_end[1]:.6g}, {ours_end[2]:.6g}]" if ours_end else "—",
-                      f"[{appl_end[1]:.6g}, {appl_end[2]:.6g}]" if appl_end else "—")
+                      f"[{appl_end[1]:.6g}, {appl_end[2]:.6g}]" if appl_end else "—",
+                      *(_pair(o, key) for key in ("trials", "backups", "alphas")))
     return table
+
+
+def _pair(outcome: Outcome, key: str) -> str:
+    appl = outcome.appl.counts.get(key) if outcome.appl else None
+    return f"{outcome.ours.counts.get(key, '—')} / {'—' if appl is None else appl}"
 
 
 def hard_table(outcomes: list[Outcome], checkpoints: tuple[float, ...]) -> Table:

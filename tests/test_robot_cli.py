@@ -92,7 +92,7 @@ def test_run_rejects_robot_options_on_the_model_backend_and_unknown_backends(tmp
     result = runner.invoke(app, ["run", "--backend", "pybullet", "--planner", "greedy", "--pixels", "4"])
     assert result.exit_code == 2 and "--pixels 4" in result.stderr
     result = runner.invoke(app, ["run", "--backend", "pybullet", "--planner", "nope"])
-    assert result.exit_code == 2 and "--planner 'nope'" in result.stderr
+    assert result.exit_code == 2 and "--planner: unknown planner 'nope'" in result.stderr
 
 
 def test_model_backend_summary_gains_the_fault_count() -> None:

@@ -150,9 +150,13 @@ def check_formulation(value: str) -> str:
 
 
 def check_planner_name(planner_name: str) -> None:
+    from armsearch.errors import ConfigurationError
     from armsearch.planners.registry import planner_entry
 
-    planner_entry(planner_name)  # an unknown name: a ConfigurationError listing the planners
+    try:
+        planner_entry(planner_name)
+    except ConfigurationError as exc:  # an unknown name: the registry's message, naming the option
+        raise ConfigurationError(f"--planner: {exc}") from None
 
 
 def check_pixels(pixels: int) -> int:
