@@ -1,4 +1,4 @@
-"""The camera-in-state form solved as a mixed observability model (issue 14): momdp-sarsop against flat SARSOP
+"""The camera-in-state form solved as a mixed observability model: momdp-sarsop against flat SARSOP
 and APPL's ``pomdpsol`` on the same model.
 
 Two scenarios with a motion cost and the declare reward: the seed box on a 7 x 9 lattice, and the built-in

@@ -1,4 +1,4 @@
-"""Solver benchmark (issue 14): our SARSOP-style solver against APPL SARSOP's ``pomdpsol``, in the same run.
+"""Solver benchmark: our SARSOP-style solver against APPL SARSOP's ``pomdpsol``, in the same run.
 
 Two sets of problems, each solver run once per problem, one after the other on the same file:
 

@@ -114,7 +114,8 @@ def describe(scenario: ScenarioArgument = None, as_json: JsonOption = False) -> 
 @user_errors
 def plan(
     scenario: ScenarioArgument = None,
-    solver: Annotated[str, typer.Option(help="sarsop, pbvi, perseus, qmdp, fib or blind.")] = "sarsop",
+    solver: Annotated[str, typer.Option(help="sarsop, momdp-sarsop (the camera-in-state form as a mixed-observability "
+                                            "model: declare reward), pbvi, perseus, qmdp, fib or blind.")] = "sarsop",
     time_s: Annotated[float, typer.Option("--time", help="Time budget in seconds.")] = 30.0,
     precision: Annotated[float, typer.Option(help="Stop when upper - lower <= this.")] = 1e-3,
     formulation: FormulationOption = "auto",

@@ -1,4 +1,4 @@
-"""Calibration of the detection model f(O, d, k) from measurements (issue 5).
+"""Calibration of the detection model f(O, d, k) from measurements.
 
 Silaghi and Zheng, "POMDPs for Robotic Arm Search and Reach to Known Objects", section "Observations":
 P(O | B_i, [C_j, Z_k]) = f(O, Dist(i, j), k) is "trained from measurements as a function of zoom and
