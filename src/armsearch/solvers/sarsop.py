@@ -115,6 +115,8 @@ CORNER_FRACTION = 0.1
 CORNER_CHUNK = 2_000_000
 #: Models with at most this many entries A * S^2 keep T dense (small products cost less dense).
 DENSE_DYNAMICS = 250_000
+#: A node keeps P(s', z | b, a) for its successors when that has at most this many entries.
+CACHED_JOINT = 4096
 #: T_R stops growing at about this many bytes (new beliefs then get nodes that are not kept).
 MAX_TREE_BYTES = 512 * 2**20
 NODE_OVERHEAD = 1500  # bytes of Python objects per node, roughly
@@ -236,14 +238,15 @@ class _Node:
     own_upper: float = math.inf  # U(b)
     lower_version: int = -1
     lower_size: int = 0
-    action_version: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=np.int64))  # (A,)
-    action_stamp: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=np.int64))  # (A,)
+    action_version: list[int] = field(default_factory=list)  # (A,)
+    action_stamp: list[int] = field(default_factory=list)  # (A,)
     own_version: int = -1
     own_stamp: int = 0
     point: int = -1  # the stamp of the sawtooth point stored at b (-1: none)
     cell: tuple[int, int] = (0, 0)  # its bin for selective deepening
     q_lower: np.ndarray = field(default_factory=lambda: np.empty(0))
     q_upper: np.ndarray = field(default_factory=lambda: np.empty(0))
+    joint: np.ndarray | None = None  # P(s', z | b, a) of each pair (P, S), kept for small models
 
 
 #: ``relink(rows, kept)``: new links (len(rows), Z) for vectors ``rows`` (see :meth:`_LowerBound.keep_closure`).
@@ -529,8 +532,8 @@ class _Run:
                      children=np.full(n, -1, dtype=np.int64), weighted_lower=np.full(n, -np.inf),
                      best=np.zeros(n, dtype=np.int64),
                      child_upper=joint[pairs] @ self.upper.corners / flat_probs[pairs],  # U <= corners
-                     action_version=np.full(self.dyn.n_actions, -1, dtype=np.int64),
-                     action_stamp=np.zeros(self.dyn.n_actions, dtype=np.int64),
+                     action_version=[-1] * self.dyn.n_actions, action_stamp=[0] * self.dyn.n_actions,
+                     joint=joint[pairs] if n * self.dyn.n_states <= CACHED_JOINT else None,
                      cell=self.predictor.cell(float(self.initial_corners @ belief), belief))
 
     def _add(self, node: _Node, key: bytes) -> int:
@@ -543,6 +546,7 @@ class _Run:
         self._index[key] = len(self.nodes) - 1
         # the belief twice (the node's and the row here), seven arrays over the pairs, six over the actions
         self._tree_bytes += 8 * (2 * node.belief.size + 7 * node.pairs.size + 6 * self.dyn.n_actions) + NODE_OVERHEAD
+        self._tree_bytes += 0 if node.joint is None else node.joint.nbytes
         return len(self.nodes) - 1
 
     def child(self, node: _Node, pair: int) -> _Node:
@@ -550,7 +554,7 @@ class _Run:
         is below ``MAX_TREE_BYTES``; beyond that a new belief gets a node of its own that is not kept."""
         index = node.children[pair]
         if index < 0:
-            joint = self.dyn.joint(node.belief)[node.pairs[pair]]
+            joint = self.joint(node)[pair]
             belief = joint / joint.sum()
             key = _belief_key(belief)
             index = self._index.get(key, -1)
@@ -561,6 +565,10 @@ class _Run:
                 index = self._add(fresh, key)
             node.children[pair] = index
         return self.nodes[index]
+
+    def joint(self, node: _Node) -> np.ndarray:
+        """P(s', z | b, a) for each successor pair of the node (P, S): kept, or recomputed."""
+        return self.dyn.joint(node.belief)[node.pairs] if node.joint is None else node.joint
 
     # ------------------------------------------------------------------ bounds at a belief
     def lower_value(self, belief: np.ndarray) -> float:
@@ -579,50 +587,61 @@ class _Run:
         successors keep their earlier upper bounds (still valid, only looser) until the action comes
         to the top; the top action is then refreshed, until the top is a refreshed action.
         """
+        self._evaluate_lower(node)
+        node.q_lower = node.rewards + self.dyn.discount * np.bincount(node.pair_actions, node.weighted_lower,
+                                                                      self.dyn.n_actions)
+        if with_upper:
+            self._evaluate_upper(node)
+
+    def _evaluate_lower(self, node: _Node) -> None:
+        """Bring the node's lower-bound caches up to date with the vectors added since its last visit."""
         lower = self.lower
         if node.lower_version != lower.version:
             self._renumber(node)
         lower_current = node.lower_version == lower.version
         first = node.lower_size if lower_current else 0
-        joint = None
-        if first < lower.size:
-            joint = self.dyn.joint(node.belief)[node.pairs]  # (P, S)
-            new = lower.alphas[first:]
-            scores = joint @ new.T  # (P, K'): P(z|b,a) * (alpha_k . tau(b,a,z))
-            new_best = scores.argmax(axis=1)
-            new_value = scores[np.arange(scores.shape[0]), new_best]
-            own_scores = new @ node.belief
-            own_best = int(np.argmax(own_scores))
-            if lower_current:
-                better = new_value > node.weighted_lower
-                node.weighted_lower = np.where(better, new_value, node.weighted_lower)
-                node.best = np.where(better, new_best + first, node.best)
-                if own_scores[own_best] > node.own_lower:
-                    node.own_lower, node.own_best = float(own_scores[own_best]), own_best + first
-            else:
-                node.weighted_lower, node.best = new_value, new_best
-                node.own_lower, node.own_best = float(own_scores[own_best]), own_best
-            node.lower_version, node.lower_size = lower.version, lower.size
-        gamma, n_a = self.dyn.discount, self.dyn.n_actions
-        node.q_lower = node.rewards + gamma * np.bincount(node.pair_actions, node.weighted_lower, n_a)
-        if not with_upper:
+        if first >= lower.size:
             return
-        upper = self.upper
-        fresh = (node.action_version == upper.version) & (node.action_stamp == upper.stamp)
-        own_fresh = node.own_version == upper.version and node.own_stamp == upper.stamp
+        new = lower.alphas[first:]
+        scores = self.joint(node) @ new.T  # (P, K'): P(z|b,a) * (alpha_k . tau(b,a,z))
+        new_best = scores.argmax(axis=1)
+        new_value = scores[np.arange(scores.shape[0]), new_best]
+        own_scores = new @ node.belief
+        own_best = int(own_scores.argmax())
+        if lower_current:
+            better = new_value > node.weighted_lower
+            node.weighted_lower = np.where(better, new_value, node.weighted_lower)
+            node.best = np.where(better, new_best + first, node.best)
+            if own_scores[own_best] > node.own_lower:
+                node.own_lower, node.own_best = float(own_scores[own_best]), own_best + first
+        else:
+            node.weighted_lower, node.best = new_value, new_best
+            node.own_lower, node.own_best = float(own_scores[own_best]), own_best
+        node.lower_version, node.lower_size = lower.version, lower.size
+
+    def _evaluate_upper(self, node: _Node) -> None:
+        """Q_U(b, .) and U(b), refreshing the top (and tied) stale actions until the top is current.
+
+        The actions are few: their bookkeeping is plain Python (cheaper than numpy calls on tiny arrays).
+        """
+        upper, gamma, n_a = self.upper, self.dyn.discount, self.dyn.n_actions
+        version, stamp = upper.version, upper.stamp
+        fresh = [v == version and s == stamp for v, s in zip(node.action_version, node.action_stamp, strict=True)]
+        own_fresh = node.own_version == version and node.own_stamp == stamp
         batch = 1
         while True:
             q_upper = node.rewards + gamma * np.bincount(node.pair_actions, node.pair_probs * node.child_upper, n_a)
-            stale_top = np.count_nonzero(_tied(q_upper) & ~fresh)  # the trial's candidates must be current
+            values = q_upper.tolist()
+            best = max(values)
+            cut = best - TIE_TOLERANCE * max(1.0, abs(best))  # as _tied
+            stale_top = sum(1 for a in range(n_a) if values[a] >= cut and not fresh[a])
             if not stale_top and own_fresh:
                 break
-            stale = np.flatnonzero(~fresh)
-            count = max(batch, stale_top) if stale_top else 0
-            actions = stale[np.argsort(-q_upper[stale], kind="stable")[:count]]
-            if joint is None:
-                joint = self.dyn.joint(node.belief)[node.pairs]
-            self._refresh_upper(node, actions, joint, own=not own_fresh)
-            fresh[actions] = True
+            stale = sorted((a for a in range(n_a) if not fresh[a]), key=lambda a: -values[a])  # stable
+            actions = stale[: max(batch, stale_top) if stale_top else 0]
+            self._refresh_upper(node, actions, own=not own_fresh)
+            for a in actions:
+                fresh[a] = True
             own_fresh = True
             batch *= 2
         node.q_upper = q_upper
@@ -641,26 +660,34 @@ class _Run:
             size = int(np.searchsorted(kept, size))
         node.best, node.own_best, node.lower_size, node.lower_version = best, own, size, self.lower.version
 
-    def _refresh_upper(self, node: _Node, actions: np.ndarray, joint: np.ndarray, own: bool) -> None:
+    def _refresh_upper(self, node: _Node, actions: list[int], own: bool) -> None:
         """Bring U at the successors of ``actions`` (and at b itself if ``own``) up to date."""
         upper = self.upper
-        chosen = np.zeros(self.dyn.n_actions, dtype=bool)
-        chosen[actions] = True
-        rows = np.flatnonzero(chosen[node.pair_actions])
-        stamps = np.where(node.action_version[actions] == upper.version, node.action_stamp[actions], 0)
+        version = upper.version
+        stamps = [node.action_stamp[a] if node.action_version[a] == version else 0 for a in actions]
         if own:
-            stamps = np.append(stamps, node.own_stamp if node.own_version == upper.version else 0)
-        queries = joint[rows] / node.pair_probs[rows, None]
-        known = node.child_upper[rows]
+            stamps.append(node.own_stamp if node.own_version == version else 0)
+        starts = node.starts
+        if len(actions) == 1:
+            rows: slice | np.ndarray = slice(int(starts[actions[0]]), int(starts[actions[0] + 1]))
+        else:
+            rows = np.concatenate([np.arange(starts[a], starts[a + 1]) for a in sorted(actions)])
+        joint, probs = self.joint(node)[rows], node.pair_probs[rows]
+        count = probs.size
+        queries = np.empty((count + own, self.dyn.n_states))
+        np.divide(joint, probs[:, None], out=queries[:count])
+        known = np.empty(count + own)
+        known[:count] = node.child_upper[rows]
         if own:
-            queries = np.vstack([queries, node.belief[None, :]])
-            known = np.append(known, node.own_upper)
-        values = upper.values_since(queries, int(stamps.min()), known)
-        node.child_upper[rows] = values[: rows.size]
-        node.action_version[actions], node.action_stamp[actions] = upper.version, upper.stamp
+            queries[count] = node.belief
+            known[count] = node.own_upper
+        values = upper.values_since(queries, min(stamps), known)
+        node.child_upper[rows] = values[:count]
+        for a in actions:
+            node.action_version[a], node.action_stamp[a] = version, upper.stamp
         if own:
-            node.own_upper = float(values[-1])
-            node.own_version, node.own_stamp = upper.version, upper.stamp
+            node.own_upper = float(values[count])
+            node.own_version, node.own_stamp = version, upper.stamp
 
     def own_upper(self, node: _Node) -> float:
         """U(b) at the node, brought up to date."""
