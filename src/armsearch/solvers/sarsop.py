@@ -62,8 +62,10 @@ Implementation. T_R is kept between trials (as in the paper): a node holds its b
 R(b, a), and caches, for each possible successor tau(b, a, z), the best p(z|b,a) alpha . tau over Gamma
 and an upper bound on V*(tau). Gamma only grows between prunes and every value U ever took stays an
 upper bound, so a revisited node is brought up to date against the alpha vectors and sawtooth points
-added since its last visit alone (successor beliefs are recomputed, not stored); Q_U is refreshed
-lazily, action by action, until the maximizing (and any tied) action's value is current. Beliefs
+added since its last visit alone (the joint P(s', z | b, a) of the successors is kept where it has at
+most ``CACHED_JOINT`` entries, and recomputed otherwise); Q_U is refreshed lazily, action by action,
+until the maximizing (and any tied) action's value is current. The per-action bookkeeping is plain
+Python: the actions are few, and numpy calls on arrays that small cost more than the arithmetic. Beliefs
 equal to about 1e-9 relative share one node; past ``MAX_TREE_BYTES`` new beliefs are not kept.
 
 PRUNE keeps the alpha vectors that are best at some belief of T_R and every vector those continue with
@@ -147,10 +149,15 @@ def single_threaded_blas() -> contextlib.AbstractContextManager[object]:
     return threadpool_limits(limits=1, user_api="blas")
 
 
-def _tied(values: np.ndarray) -> np.ndarray:
-    """The entries within TIE_TOLERANCE (relative) of the largest."""
-    best = float(values.max())
-    return values >= best - TIE_TOLERANCE * max(1.0, abs(best))
+def _tie_cut(best: float) -> float:
+    """Values at least this count as tied with the largest, ``best`` (TIE_TOLERANCE, relative)."""
+    return best - TIE_TOLERANCE * max(1.0, abs(best))
+
+
+def _upper_choice(q_upper: list[float], q_lower: list[float]) -> int:
+    """argmax_a Q_U(b, a), ties (as where U is still flat) broken by Q_L (the first of equals)."""
+    cut = _tie_cut(max(q_upper))
+    return max((a for a, value in enumerate(q_upper) if value >= cut), key=q_lower.__getitem__)
 
 
 def _belief_key(belief: np.ndarray) -> bytes:
@@ -605,7 +612,7 @@ class _Run:
         new = lower.alphas[first:]
         scores = self.joint(node) @ new.T  # (P, K'): P(z|b,a) * (alpha_k . tau(b,a,z))
         new_best = scores.argmax(axis=1)
-        new_value = scores[np.arange(scores.shape[0]), new_best]
+        new_value = scores.max(axis=1)
         own_scores = new @ node.belief
         own_best = int(own_scores.argmax())
         if lower_current:
@@ -632,8 +639,7 @@ class _Run:
         while True:
             q_upper = node.rewards + gamma * np.bincount(node.pair_actions, node.pair_probs * node.child_upper, n_a)
             values = q_upper.tolist()
-            best = max(values)
-            cut = best - TIE_TOLERANCE * max(1.0, abs(best))  # as _tied
+            cut = _tie_cut(max(values))
             stale_top = sum(1 for a in range(n_a) if values[a] >= cut and not fresh[a])
             if not stale_top and own_fresh:
                 break
@@ -714,7 +720,8 @@ class _Run:
             self.backup(node, threshold=threshold)  # on the way down too, as APPL does: b's choice is current
             path.append((node, threshold))
             lower = node.own_lower  # V_Gamma(b): a rise too small to keep (lower_step) closes nothing
-            upper = min(node.own_upper, float(node.q_upper.max()))
+            q_upper = node.q_upper.tolist()
+            upper = min(node.own_upper, max(q_upper))
             closed = upper - lower <= threshold  # HSVI2: the excess uncertainty at b is closed
             if closed and (not config.selective_deepening or upper - lower <= DEEPEN_FLOOR * threshold):
                 break
@@ -723,14 +730,13 @@ class _Run:
                 break  # SARSOP: no better value is predicted, and b is closed or both targets are met
             if t == config.max_depth or self.clock.out_of_time():
                 break
-            # argmax_a Q_U(b, a), ties (as where U is still flat) broken by Q_L
-            a = int(np.argmax(np.where(_tied(node.q_upper), node.q_lower, -np.inf)))
+            a = _upper_choice(q_upper, node.q_lower.tolist())
             rows = slice(node.starts[a], node.starts[a + 1])
             probs = node.pair_probs[rows]
             child_lower = node.weighted_lower[rows] / probs
             child_upper = node.child_upper[rows]
             excess = probs * (child_upper - child_lower - threshold / gamma)
-            z = int(np.argmax(excess))
+            z = int(excess.argmax())
             p = probs[z]
             q_lower_a = float(node.q_lower[a])
             lower_goal = max(target_lower, q_lower_a)
@@ -807,7 +813,7 @@ class _Run:
         """
         self.evaluate(node, with_upper)
         belief = node.belief
-        a = int(np.argmax(node.q_lower))
+        a = int(node.q_lower.argmax())
         current = node.own_lower
         q_lower = float(node.q_lower[a])
         upper = min(node.own_upper, float(node.q_upper.max())) if with_upper else node.own_upper

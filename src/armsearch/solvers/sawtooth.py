@@ -20,6 +20,8 @@ from :func:`fib_corners`.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -182,11 +184,11 @@ class SawtoothUpperBound:
         # Branch and bound over the points. The term of point i is -ratio_i(b) * |excess_i|, and
         # ratio_i(b) <= b(s) / b_i(s) for each of b_i's largest entries s: a cheap bound on each term.
         top, top_inverse = self._top[first:n], self._top_inverse[first:n]  # (n', k)
-        cheap = np.min(beliefs[:, top] * top_inverse[None, :, :], axis=2) * -self._excess[first:n]  # (m, n')
+        cheap = (beliefs[:, top] * top_inverse[None, :, :]).min(axis=2) * -self._excess[first:n]  # (m, n')
         beliefs_t = np.ascontiguousarray(beliefs.T)
         # 1. the exact term of each belief's most promising point, where it could beat the best
-        leader = np.argmax(cheap, axis=1)
-        rows = np.flatnonzero(cheap[np.arange(beliefs.shape[0]), leader] > best)
+        leader = cheap.argmax(axis=1)
+        rows = np.flatnonzero(cheap.max(axis=1) > best)
         if rows.size:
             best[rows] = np.maximum(best[rows], -self._corrections_terms(beliefs_t, rows, leader[rows] + first))
         # 2. the exact terms of every other point whose cheap bound could beat it
@@ -194,8 +196,9 @@ class SawtoothUpperBound:
         self._survival = 0.8 * self._survival + 0.2 * (queries.size + rows.size) / (m * (n - first))
         if queries.size:
             terms = -self._corrections_terms(beliefs_t, queries, points + first)
-            starts = np.flatnonzero(np.r_[True, queries[1:] != queries[:-1]])
-            np.maximum.at(best, queries[starts], np.maximum.reduceat(terms, starts))
+            starts = np.flatnonzero(np.concatenate(([True], queries[1:] != queries[:-1])))
+            where = queries[starts]  # distinct
+            best[where] = np.maximum(best[where], np.maximum.reduceat(terms, starts))
         return base - best
 
     # ------------------------------------------------------------------ updates
@@ -211,13 +214,13 @@ class SawtoothUpperBound:
         """
         belief = np.asarray(belief, dtype=float)
         value = float(value)
-        if not np.isfinite(value):
+        if not math.isfinite(value):
             raise ValueError(f"an upper-bound value must be finite, got {value}")
         if current is None:
             current = self.value(belief)
         if value >= current - IMPROVEMENT_TOLERANCE * self._scale:
             return False
-        top = int(np.argmax(belief))
+        top = int(belief.argmax())
         if belief[top] >= 1.0 - CORNER_TOLERANCE:
             self.corners[top] = value
             self.version += 1
@@ -230,14 +233,19 @@ class SawtoothUpperBound:
         k = self._n
         support = belief > 0.0
         self._points[k] = belief
-        self._inverse_t[:, k] = np.where(support, 1.0 / np.where(support, belief, 1.0), np.inf)
+        inverse = self._inverse_t[:, k]  # a view
+        inverse.fill(np.inf)
+        np.divide(1.0, belief, out=inverse, where=support)
         self._support[k] = support
         self._values[k] = value
         self._excess[k] = value - belief @ self.corners
         largest = np.argsort(-belief, kind="stable")[: self._k]
-        largest = np.where(belief[largest] > 0, largest, largest[0])  # off-support entries bound nothing
+        entries = belief[largest]  # decreasing
+        if entries[-1] <= 0.0:  # off-support entries bound nothing
+            largest = np.where(entries > 0, largest, largest[0])
+            entries = belief[largest]
         self._top[k] = largest
-        self._top_inverse[k] = 1.0 / belief[largest]
+        self._top_inverse[k] = 1.0 / entries
         self._seq[k] = self._added
         self._added += 1
         self._n += 1
@@ -324,7 +332,7 @@ class SawtoothUpperBound:
                 continue
             terms = self._corrections_terms(np.ascontiguousarray(beliefs[rows].T), queries, points)
             order = np.lexsort((terms, queries))  # by query, the smallest term first
-            first = order[np.flatnonzero(np.r_[True, queries[order][1:] != queries[order][:-1]])]
+            first = order[np.flatnonzero(np.concatenate(([True], queries[order][1:] != queries[order][:-1])))]
             useful = terms[first] < 0.0
             values[rows[queries[first[useful]]]] += terms[first[useful]]
             witness[rows[queries[first[useful]]]] = points[first[useful]]
@@ -332,16 +340,19 @@ class SawtoothUpperBound:
 
     def _dense_corrections(self, beliefs: np.ndarray, first: int) -> np.ndarray:
         """max(0, max over the points first.. of -ratio_i(b) * excess_i) for every row of ``beliefs``."""
-        n = self._n
-        beliefs_t = np.ascontiguousarray(beliefs.T)[:, :, None]  # (S, m, 1)
+        n, m = self._n, beliefs.shape[0]
         inverse_t = self._inverse_t[:, None, first:n]  # (S, 1, n')
         gain = -self._excess[first:n]
         step = max(1, _CHUNK_ELEMENTS // max(1, beliefs.shape[1] * (n - first)))
-        best = np.zeros(beliefs.shape[0])
         with np.errstate(invalid="ignore"):  # 0 * inf: s is outside both supports
-            for start in range(0, beliefs.shape[0], step):
+            beliefs_t = np.ascontiguousarray(beliefs.T)[:, :, None]  # (S, m, 1)
+            if m <= step:  # one chunk (the usual case), without the loop's bookkeeping
+                ratios = np.fmin.reduce(beliefs_t * inverse_t, axis=0)  # (m, n')
+                return np.maximum((ratios * gain).max(axis=1), 0.0)
+            best = np.zeros(m)
+            for start in range(0, m, step):
                 ratios = np.fmin.reduce(beliefs_t[:, start:start + step] * inverse_t, axis=0)  # (m', n')
-                best[start:start + step] = np.max(ratios * gain, axis=1)
+                best[start:start + step] = (ratios * gain).max(axis=1)
         return np.maximum(best, 0.0)
 
     def _corrections_terms(self, beliefs_t: np.ndarray, queries: np.ndarray, points: np.ndarray) -> np.ndarray:
