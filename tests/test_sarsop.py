@@ -379,6 +379,31 @@ def test_corner_updates_tighten_the_corners_and_stay_above_v_star() -> None:
     assert np.all(seen[-1] < fib_corners(model) - 10.0)
 
 
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(random_models(max_states=5, max_actions=3, max_observations=3, discount=0.9), st.integers(0, 2**32 - 1))
+def test_the_sparse_corner_backup_equals_the_dense_lookahead(model: TabularPOMDP, seed: int) -> None:
+    """backup_corners (sparse in T, one-state successors valued by their corner) gives, at every corner,
+    max_a [R(s, a) + gamma sum_z P(z | s, a) U(tau(e_s, a, z))] with U the sawtooth, points included."""
+    run = sarsop._Run(SARSOPSolver(), model, sarsop.AnytimeClock(Budget(time_s=10.0)))
+    rng = np.random.default_rng(seed)
+    for belief in _random_beliefs(rng, 6, model.n_states):  # points below the corners' plane
+        run.upper.update(belief, float(belief @ run.upper.corners) - rng.uniform(0.0, 1.0))
+    expected = np.empty(model.n_states)
+    for s in range(model.n_states):
+        corner = np.zeros(model.n_states)
+        corner[s] = 1.0
+        q = []
+        for a, t in enumerate(model.transitions):
+            joint = t.toarray()[s][:, None] * model.observation_probs[a]  # (S', Z)
+            probs = joint.sum(axis=0)
+            future = [run.upper.value(joint[:, z] / probs[z]) if probs[z] > 0 else 0.0 for z in range(probs.size)]
+            q.append(model.reward_upper[a, s] + model.discount * float(probs @ np.array(future)))
+        expected[s] = max(q)
+    before = run.upper.corners.copy()
+    run.backup_corners()
+    assert np.allclose(run.upper.corners, np.minimum(before, expected), atol=1e-9)
+
+
 def _tiger_history(**options: float) -> tuple[list[Progress], object]:
     events: list[Progress] = []
     result = SARSOPSolver(report_interval=0.0, **options).solve(tiger(), Budget(time_s=10.0, precision=1e-3),

@@ -517,6 +517,7 @@ class _Run:
         self.corner_updates = 0
         self._corner_wait = 0.0
         self._corner_due = self.work()
+        self._corner_rows: sp.csr_array | None = None
         self._last_prune_cost = 0.0
         self._last_prune_end = self.work()
 
@@ -880,24 +881,54 @@ class _Run:
 
     def backup_corners(self) -> None:
         """HSVI2's corner update: U(e_s) <- max_a [R(s, a) + gamma sum_z P(z | s, a) U(tau(e_s, a, z))]
-        at every corner belief e_s at once (the sawtooth then interpolates towards tighter corners)."""
-        dyn, n_s = self.dyn, self.dyn.n_states
-        predictor = self.dyn.predictor
-        values = np.empty(n_s)
-        step = max(1, CORNER_CHUNK // (dyn.n_actions * dyn.n_obs * n_s))
+        at every corner belief e_s (the sawtooth then interpolates towards tighter corners).
+
+        Sparse in T: a successor tau(e_s, a, z) with one state is a corner, valued by its corner; only
+        successors spread over several states are evaluated on the sawtooth. Stops between chunks when
+        the time is up (the corners done so far are lowered; each new value is a Bellman backup of U).
+        """
+        n_s, n_z = self.dyn.n_states, self.dyn.n_obs
+        if self._corner_rows is None:  # rows s, columns a * S + s': T(s' | s, a)
+            self._corner_rows = sp.csr_array(sp.hstack([sp.csr_array(t) for t in self.model.transitions]))
+        values = np.full(n_s, np.inf)
+        step = max(1, CORNER_CHUNK // max(1, n_z * self._corner_rows.nnz // n_s))
         for start in range(0, n_s, step):
             states = np.arange(start, min(n_s, start + step))
-            columns = predictor[:, states]
-            columns = columns.toarray() if sp.issparse(columns) else columns
-            predicted = np.transpose(columns.reshape(dyn.n_actions, n_s, states.size), (2, 0, 1))  # (m, A, S')
-            joint = predicted[:, :, None, :] * dyn.obs_t[None]  # (m, A, Z, S'): P(s', z | s, a)
-            probs = joint.sum(axis=3)
-            possible = probs > IMPOSSIBLE_BELOW
-            future = np.zeros_like(probs)
-            future[possible] = self.upper.values(joint[possible] / probs[possible][:, None])
-            q = self.model.reward_upper[:, states].T + dyn.discount * (probs * future).sum(axis=2)  # (m, A)
-            values[states] = q.max(axis=1)
+            values[states] = self._corner_backups(states)
+            if self.clock.out_of_time():
+                break
         self.upper.lower_corners(values)
+
+    def _corner_backups(self, states: np.ndarray) -> np.ndarray:
+        """max_a Q_U(e_s, a) for each corner s in ``states``, from the sparse T rows of those states."""
+        dyn, n_s, n_a, n_z = self.dyn, self.dyn.n_states, self.dyn.n_actions, self.dyn.n_obs
+        rows = self._corner_rows[states].tocoo()
+        i, a, successor = rows.row, rows.col // n_s, rows.col % n_s
+        weight = rows.data[:, None] * dyn.obs[a, successor]  # (entries, Z): P(s', z | s, a)
+        entry, z = np.nonzero(weight > 0.0)
+        w = weight[entry, z]
+        group = (i[entry] * n_a + a[entry]) * n_z + z  # one successor belief per (s, a, z)
+        n_groups = states.size * n_a * n_z
+        probs = np.bincount(group, w, n_groups)
+        support = np.bincount(group, minlength=n_groups)
+        future = np.zeros(n_groups)
+        single = support == 1
+        at_single = single[group]
+        future[group[at_single]] = self.upper.corners[successor[entry[at_single]]]
+        spread = np.flatnonzero(support > 1)
+        position = np.full(n_groups, -1)
+        position[spread] = np.arange(spread.size)
+        keep = np.flatnonzero(~at_single)  # entries of spread successors, ordered by state s
+        batch = max(1, CORNER_CHUNK // n_s)  # dense queries at once
+        for first in range(0, spread.size, batch):
+            rows_here = spread[first:first + batch]
+            mine = keep[(position[group[keep]] >= first) & (position[group[keep]] < first + rows_here.size)]
+            queries = np.zeros((rows_here.size, n_s))
+            queries[position[group[mine]] - first, successor[entry[mine]]] = w[mine]  # (group, s') pairs are unique
+            future[rows_here] = self.upper.values(queries / probs[rows_here, None])
+        expected = (probs * future).reshape(states.size, n_a, n_z).sum(axis=2)  # (m, A)
+        q = self.model.reward_upper[:, states].T + dyn.discount * expected
+        return q.max(axis=1)
 
     def prune_lower(self) -> None:
         """Keep the alpha vectors maximal at some belief of T_R and their (relinked) link closure."""
