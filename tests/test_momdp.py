@@ -165,6 +165,50 @@ def test_bounds_stay_ordered_on_random_momdps(case: tuple[TabularPOMDP, StateFac
     assert exact.value >= result.lower - 1e-4 - exact.error_bound
 
 
+def test_same_dynamics_classes_have_equal_kernels() -> None:
+    model, factors = factored_camera_in_state(small_search())
+    momdp = MixedObservabilityPOMDP.from_tabular(model, factors)
+    classes = momdp.same_dynamics
+    n_x, n_y, n_v = momdp.n_observed, momdp.n_hidden, momdp.n_observed - 1
+    assert np.all(classes[:n_v] == 0)  # a static snapshot's next pose and target ignore the pose it leaves
+    assert np.all(classes[n_v:] == np.arange(n_x))  # a declaration stays at its pose
+    dense = momdp.expectation.toarray().reshape(momdp.n_actions, n_x, n_y, -1)
+    for a in range(momdp.n_actions):
+        for x in range(n_x):
+            same = classes[a] == classes[a, x]
+            assert np.array_equal(dense[a, same], np.broadcast_to(dense[a, x], dense[a, same].shape))
+
+
+def test_shared_vectors_are_lower_bounds_at_every_pose() -> None:
+    """A short solve (not converged): the greedy policy from every pose earns at least V_Gamma there."""
+    search = small_search()
+    model, factors = factored_camera_in_state(search)
+    momdp = MixedObservabilityPOMDP.from_tabular(model, factors)
+    result = MOMDPSARSOPSolver(factors=factors).solve(model, Budget(time_s=5, max_iterations=4))
+    assert result.stats["shared_vectors"] > 0 and not result.converged
+    assert all(event.upper >= event.lower - 1e-9 for event in result.history)
+    assert result.mixed is not None
+    order = factors.joint().ravel()
+    rng = np.random.default_rng(0)
+    for x in range(momdp.n_observed):
+        hidden = np.append(rng.dirichlet(np.ones(search.n_hypotheses)), 0.0)
+        start = np.zeros((momdp.n_observed, momdp.n_hidden))
+        start[x] = hidden
+        flat_start = np.zeros(model.n_states)
+        flat_start[order] = start.ravel()
+        exact = exact_policy_value(dataclasses.replace(model, initial_belief=flat_start), result.policy, 1e-4)
+        assert exact.value >= result.mixed.value(x, hidden) - 1e-4 - exact.error_bound
+
+
+def test_plan_sharing_raises_the_lower_bound_of_a_short_solve() -> None:
+    model, factors = factored_camera_in_state(small_search(rows=3, cols=3))
+    budget = Budget(time_s=10, max_iterations=3)
+    shared = MOMDPSARSOPSolver(factors=factors).solve(model, budget)
+    alone = MOMDPSARSOPSolver(factors=factors, share_plans=False).solve(model, budget)
+    assert shared.lower > alone.lower + 1e-3
+    assert exact_policy_value(model, shared.policy, tolerance=1e-4).value >= shared.lower - 1e-3
+
+
 # ---------------------------------------------------------------------------------------------- the policy
 @settings(max_examples=50, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), n_x=st.integers(1, 4), n_y=st.integers(1, 4), k=st.integers(1, 12))

@@ -215,6 +215,25 @@ class MixedObservabilityPOMDP:
         return int(np.bincount(self.branch_keys // self.n_observed).max())
 
     @cached_property
+    def same_dynamics(self) -> np.ndarray:
+        """(A, X) class ids: x and x2 share a class under a iff P(x', y' | x, y, a) = P(x', y' | x2, y, a)
+        for every (y, x', y') (in the camera-in-state form, a snapshot's next pose and target do not depend
+        on the pose it leaves). Such poses reach the same successors with the same probabilities."""
+        n_x, n_y, n_a = self.n_observed, self.n_hidden, self.n_actions
+        expectation = self.expectation
+        indptr, indices, data = expectation.indptr, expectation.indices, expectation.data
+        classes = np.empty((n_a, n_x), dtype=np.int64)
+        for a in range(n_a):
+            seen: dict[bytes, int] = {}
+            for x in range(n_x):
+                first = (a * n_x + x) * n_y
+                lo, hi = indptr[first], indptr[first + n_y]
+                key = (np.diff(indptr[first:first + n_y + 1]).tobytes() + indices[lo:hi].tobytes()
+                       + data[lo:hi].tobytes())
+                classes[a, x] = seen.setdefault(key, len(seen))
+        return classes
+
+    @cached_property
     def expectation(self) -> sp.csr_array:
         """E[V(x', y') | x, y, a] as one sparse operator on value tables: rows a * X * Y + x * Y + y,
         columns x' * Y + y' (vectors over the product, for the MDP bounds; never beliefs)."""

@@ -23,13 +23,18 @@ implementation" (UAI, HSVI2); :mod:`armsearch.solvers.sarsop` is the flat versio
     BACKUP at (x, b), a = argmax_a Q_L((x, b), a):
         alpha(y) = R(x, y, a) + gamma sum_{x', z} sum_{y'} P(x', y' | x, y, a) O(z | x', y', a) alpha_{x', z}(y')
         with alpha_{x', z} the best vector of Gamma_{x'} at tau(x, b, a, x', z); alpha joins Gamma_x
+        SHARE: for every x2 with P(x', y' | x2, y, a) = P(x', y' | x, y, a) (``model.same_dynamics``)
+        the same plan from x2 has alpha + R(x2, ., a) - R(x, ., a); it joins Gamma_{x2} where it raises L(x2, b)
 
 Successors are branches r = (a, x') (:class:`armsearch.pomdp.momdp.Branches`) and observations z; a
 successor pair is ``r * Z + z``. Every vector records, per (branch of its action, z), the vector it
 continues with; PRUNE keeps the vectors best at some sampled belief of their x and every vector those
 continue with (as :class:`armsearch.solvers.sarsop._LowerBound` does), so the greedy policy earns at
-least the reported lower bound. Both bounds stay valid throughout: every vector is the value of a
-conditional plan, and every upper value is a Bellman backup of an upper bound.
+least the reported lower bound; a shared vector keeps its source's links, which are valid from x2 since
+the successors of a are the same. Plan sharing is exact for the camera-in-state form (a snapshot's next
+pose and target do not depend on the pose it leaves; only the motion cost does). Both bounds stay valid
+throughout: every vector is the value of a conditional plan, and every upper value is a Bellman backup
+of an upper bound.
 
 Use it as any solver: ``MOMDPSARSOPSolver().solve(momdp, Budget(time_s=10))`` on a
 :class:`~armsearch.pomdp.momdp.MixedObservabilityPOMDP`, or ``MOMDPSARSOPSolver(factors=f).solve(flat)``
@@ -384,6 +389,7 @@ class MOMDPSARSOPSolver:
     report_interval: seconds between progress reports.
     policy_fraction: the share of the time for lower-bound (policy) trials while they raise L (0: none).
     seed: seeds the observations drawn in policy trials.
+    share_plans: give each new vector's plan to every pose with the same dynamics under its action.
     """
 
     factors: StateFactors | None = None
@@ -393,6 +399,7 @@ class MOMDPSARSOPSolver:
     report_interval: float = 0.1
     policy_fraction: float = 0.5
     seed: int = 0
+    share_plans: bool = True
     name: str = field(default="momdp-sarsop", init=False)
 
     def __post_init__(self) -> None:
@@ -466,7 +473,7 @@ class _Run:
         self._tree_bytes = 0
         b0 = model.initial_hidden
         self.root = self._add(self._new_node(model.initial_observed, b0), _belief_key(model.initial_observed, b0))
-        self.backups = self.prunes = 0
+        self.backups = self.prunes = self.shared = 0
         self.max_trial_depth = 0
         self.prune_seconds = self._last_prune_cost = 0.0
         self._last_prune_end = time.perf_counter()
@@ -749,6 +756,8 @@ class _Run:
         if q_lower > current + LOWER_IMPROVEMENT * max(1.0, abs(current)):
             self._add_vector(node, a)
             node.own_lower, node.own_best = q_lower, self.lower.size - 1
+            if self.config.share_plans:
+                self._share_plan(node, a, self.lower.size - 1)
         self.backups += 1
         if not with_upper:
             return
@@ -774,6 +783,27 @@ class _Run:
         links = np.full(lower.links.shape[1], -1, dtype=np.int64)
         links[:chosen.size] = chosen
         lower.add(alpha, node.x, action, links)
+
+    def _share_plan(self, node: _Node, action: int, k: int) -> None:
+        """The plan of vector k (``action``, then its links) from each pose x2 with x's dynamics under
+        ``action``: its successors and their probabilities are those from x, so its value is
+        alpha_k + R(x2, ., a) - R(x, ., a); it joins Gamma_{x2}, with k's links, where it raises V_Gamma(x2, b)."""
+        lower, model = self.lower, self.model
+        classes = model.same_dynamics[action]
+        others = np.flatnonzero(classes == classes[node.x])
+        others = others[others != node.x]
+        if others.size == 0:
+            return
+        shifted = lower.values[k] + (model.rewards[action, others] - model.rewards[action, node.x])  # (n, Y)
+        gain = shifted @ node.belief
+        current = np.full(model.n_observed, -np.inf)
+        np.maximum.at(current, lower.observed[:lower.size], lower.values[:lower.size] @ node.belief)
+        current = current[others]
+        better = gain > current + LOWER_IMPROVEMENT * np.maximum(1.0, np.abs(current))
+        links = lower.links[k].copy()
+        for x2, alpha in zip(others[better], shifted[better], strict=True):
+            lower.add(alpha, int(x2), action, links)
+        self.shared += int(np.count_nonzero(better))
 
     # ------------------------------------------------------------------ PRUNE
     def maybe_prune(self) -> None:
@@ -828,7 +858,7 @@ class _Run:
         stats = {"alphas": float(policy.alphas.shape[0]), "backups": float(self.backups),
                  "tree_beliefs": float(len(self.nodes)), "trials": float(clock.iteration),
                  "upper_points": float(sum(u.n_points for u in self.uppers)), "prunes": float(self.prunes),
-                 "policy_trials": float(self.policy_count),
+                 "policy_trials": float(self.policy_count), "shared_vectors": float(self.shared),
                  "prune_seconds": self.prune_seconds, "max_trial_depth": float(self.max_trial_depth)}
         flat = policy.product() if factors is None else policy.flat(factors.observed, factors.hidden)
         return MixedSolverResult(self.config.name, flat, lower, upper,
