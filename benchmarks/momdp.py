@@ -18,7 +18,10 @@ reports only after it).
 With ``--episodes N`` the momdp policy of the longest budget then runs against greedy on N paired episodes
 (:func:`armsearch.api.evaluate`): snapshots, travel and success.
 
+``--no-share-plans`` runs momdp-sarsop without plan sharing (``share_plans=False``), for comparison.
+
     python benchmarks/momdp.py [--checkpoints 10 60] [--motion 2.0] [--episodes 0] [--skip-flat] [--skip-appl]
+                               [--no-share-plans]
 """
 
 from __future__ import annotations
@@ -78,7 +81,7 @@ def ours_history(history: list[Progress], offset: float) -> list[tuple[float, in
     return [(event.seconds + offset, event.iteration, event.lower, event.upper) for event in history]
 
 
-def run_momdp(search: SearchModel, budget_s: float):
+def run_momdp(search: SearchModel, budget_s: float, share_plans: bool = True):
     """momdp-sarsop through the planner's path (factoring, solving, placing the policy): history and policy."""
     started = time.perf_counter()
     offset = [0.0]
@@ -88,7 +91,7 @@ def run_momdp(search: SearchModel, budget_s: float):
             offset[0] = time.perf_counter() - started - event.seconds
 
     policy, result = solve_scenario(search, "momdp-sarsop", Budget(time_s=budget_s, precision=PRECISION),
-                                    progress=first)
+                                    progress=first, share_plans=share_plans)
     return ours_history(result.history, offset[0]), policy, result
 
 
@@ -140,6 +143,7 @@ def main() -> int:
     parser.add_argument("--episodes", type=int, default=0)
     parser.add_argument("--skip-flat", action="store_true")
     parser.add_argument("--skip-appl", action="store_true")
+    parser.add_argument("--no-share-plans", action="store_true")
     args = parser.parse_args()
     console = Console()
     budget = max(args.checkpoints)
@@ -150,7 +154,7 @@ def main() -> int:
         flat_model = camera_in_state(search).pomdp
         console.print(f"\n[bold]{label}[/], motion_per_m = {args.motion:g}: {flat_model.summary()}")
         runs: dict[str, list[tuple[float, int, float, float]] | None] = {}
-        runs["momdp"], policy, result = run_momdp(search, budget)
+        runs["momdp"], policy, result = run_momdp(search, budget, not args.no_share_plans)
         console.print(f"momdp stats: {result.stats}")
         if not args.skip_flat:
             runs["flat"], _ = run_flat(search, budget)
