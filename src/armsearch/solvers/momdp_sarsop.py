@@ -273,16 +273,19 @@ class _LowerBound:
         #: per recent version v, the map from its indices to those of v + 1 (-1: removed) and the kept ones
         self.renumbering: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
-    def add(self, alpha: np.ndarray, x: int, action: int, links: np.ndarray) -> None:
-        if self.size == self.values.shape[0]:
-            capacity = 2 * self.size
+    def add(self, alpha: np.ndarray, x: int | np.ndarray, action: int, links: np.ndarray) -> None:
+        """Add one vector, or (``alpha`` (n, Y), ``x`` (n,)) n vectors of one action and the same links."""
+        alphas = np.atleast_2d(alpha)
+        end = self.size + alphas.shape[0]
+        if end > self.values.shape[0]:
+            capacity = max(2 * self.size, end)
             self.values = np.resize(self.values, (capacity, self.values.shape[1]))
             self.observed = np.resize(self.observed, capacity)
             self.actions = np.resize(self.actions, capacity)
             self.links = np.resize(self.links, (capacity, self.links.shape[1]))
         k = self.size
-        self.values[k], self.observed[k], self.actions[k], self.links[k] = alpha, x, action, links
-        self.size += 1
+        self.values[k:end], self.observed[k:end], self.actions[k:end], self.links[k:end] = alphas, x, action, links
+        self.size = end
 
     def of(self, x: int) -> np.ndarray:
         return np.flatnonzero(self.observed[: self.size] == x)
@@ -800,9 +803,7 @@ class _Run:
         np.maximum.at(current, lower.observed[:lower.size], lower.values[:lower.size] @ node.belief)
         current = current[others]
         better = gain > current + LOWER_IMPROVEMENT * np.maximum(1.0, np.abs(current))
-        links = lower.links[k].copy()
-        for x2, alpha in zip(others[better], shifted[better], strict=True):
-            lower.add(alpha, int(x2), action, links)
+        lower.add(shifted[better], others[better], action, lower.links[k].copy())
         self.shared += int(np.count_nonzero(better))
 
     # ------------------------------------------------------------------ PRUNE
