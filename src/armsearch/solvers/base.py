@@ -92,6 +92,21 @@ def require_discounted(model: TabularPOMDP, solver: str) -> None:
         )
 
 
+def check_trial_options(solver: str, kappa: float, max_depth: int, prune_fraction: float,
+                        policy_fraction: float) -> None:
+    """The options the SARSOP-style solvers share: a SolverOptionError naming the option and the fix."""
+    if not 0.0 < kappa < 1.0:
+        raise SolverOptionError(f"{solver}: kappa must lie in (0, 1), got {kappa}; give 0 < kappa < 1")
+    if max_depth < 1:
+        raise SolverOptionError(f"{solver}: max_depth must be at least 1, got {max_depth}; give max_depth >= 1")
+    if not 0.0 < prune_fraction < 1.0:
+        raise SolverOptionError(f"{solver}: prune_fraction must lie in (0, 1), got {prune_fraction}; give "
+                                "0 < prune_fraction < 1")
+    if not 0.0 <= policy_fraction < 1.0:
+        raise SolverOptionError(f"{solver}: policy_fraction must lie in [0, 1), got {policy_fraction}; give "
+                                "0 <= policy_fraction < 1 (0: no policy trials)")
+
+
 class AnytimeClock:
     """Tracks the budget of an anytime loop and turns Ctrl-C into a clean stop.
 

@@ -63,8 +63,8 @@ from armsearch.solvers.base import (
     Budget,
     ProgressCallback,
     SolverModelOptionError,
-    SolverOptionError,
     SolverResult,
+    check_trial_options,
 )
 from armsearch.solvers.sarsop import single_threaded_blas
 from armsearch.solvers.sawtooth import SawtoothUpperBound
@@ -406,14 +406,7 @@ class MOMDPSARSOPSolver:
     name: str = field(default="momdp-sarsop", init=False)
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.kappa < 1.0:
-            raise SolverOptionError(f"momdp-sarsop: kappa must lie in (0, 1), got {self.kappa}")
-        if self.max_depth < 1:
-            raise SolverOptionError(f"momdp-sarsop: max_depth must be at least 1, got {self.max_depth}")
-        if not 0.0 < self.prune_fraction < 1.0:
-            raise SolverOptionError(f"momdp-sarsop: prune_fraction must lie in (0, 1), got {self.prune_fraction}")
-        if not 0.0 <= self.policy_fraction < 1.0:
-            raise SolverOptionError(f"momdp-sarsop: policy_fraction must lie in [0, 1), got {self.policy_fraction}")
+        check_trial_options("momdp-sarsop", self.kappa, self.max_depth, self.prune_fraction, self.policy_fraction)
 
     def solve(self, model: MixedObservabilityPOMDP | TabularPOMDP, budget: Budget = Budget(),
               progress: ProgressCallback | None = None) -> MixedSolverResult:

@@ -96,8 +96,8 @@ from armsearch.solvers.base import (
     AnytimeClock,
     Budget,
     ProgressCallback,
-    SolverOptionError,
     SolverResult,
+    check_trial_options,
     require_discounted,
 )
 from armsearch.solvers.qmdp_fib_blind import blind_policy
@@ -413,16 +413,7 @@ class SARSOPSolver:
     name: str = field(default="sarsop", init=False)
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.kappa < 1.0:
-            raise SolverOptionError(f"sarsop: kappa must lie in (0, 1), got {self.kappa}; give 0 < kappa < 1")
-        if self.max_depth < 1:
-            raise SolverOptionError(f"sarsop: max_depth must be at least 1, got {self.max_depth}; give max_depth >= 1")
-        if not 0.0 < self.prune_fraction < 1.0:
-            raise SolverOptionError(f"sarsop: prune_fraction must lie in (0, 1), got {self.prune_fraction}; give "
-                                    "0 < prune_fraction < 1")
-        if not 0.0 <= self.policy_fraction < 1.0:
-            raise SolverOptionError(f"sarsop: policy_fraction must lie in [0, 1), got {self.policy_fraction}; give "
-                                    "0 <= policy_fraction < 1 (0: no policy trials)")
+        check_trial_options("sarsop", self.kappa, self.max_depth, self.prune_fraction, self.policy_fraction)
 
     # ------------------------------------------------------------------ Algorithm 1
     def solve(self, model: TabularPOMDP, budget: Budget = Budget(),
