@@ -535,17 +535,23 @@ def _check_against_reference(name: str, lb: float, ub: float, time_s: float, ite
     assert result.lower == pytest.approx(result.policy.value(model.initial_belief), abs=1e-9)
 
 
+def _reference_params(rows: list[tuple[str, float, float, str, float]]) -> list[object]:
+    """One pytest param per reference row, or one skipped param that says why there are none."""
+    if rows:
+        return [pytest.param(n, lb, ub, id=n) for n, lb, ub, _c, _b in rows]
+    reason = f"../shared/benchmarks not present: {BENCHMARKS} holds the classic .pomdp files and REFERENCE.tsv"
+    return [pytest.param("", 0.0, 0.0, id="no-reference-files", marks=pytest.mark.skip(reason=reason))]
+
+
 @pytest.mark.benchmark_files
-@pytest.mark.parametrize(("name", "lb", "ub"),
-                         [pytest.param(n, lb, ub, id=n) for n, lb, ub, _c, _b in _QUICK if n not in _HEAVY])
+@pytest.mark.parametrize(("name", "lb", "ub"), _reference_params([r for r in _QUICK if r[0] not in _HEAVY]))
 def test_quick_references(name: str, lb: float, ub: float) -> None:
     _check_against_reference(name, lb, ub, time_s=3.0)
 
 
 @pytest.mark.slow
 @pytest.mark.benchmark_files
-@pytest.mark.parametrize(("name", "lb", "ub"),
-                         [pytest.param(n, lb, ub, id=n) for n, lb, ub, _c, _b in _QUICK if n in _HEAVY])
+@pytest.mark.parametrize(("name", "lb", "ub"), _reference_params([r for r in _QUICK if r[0] in _HEAVY]))
 def test_heavier_references(name: str, lb: float, ub: float) -> None:
     _check_against_reference(name, lb, ub, time_s=5.0)
 
@@ -558,7 +564,7 @@ _HARD_ITERATIONS = {"hallway.POMDP": 120, "aloha.10.POMDP": 8}
 
 @pytest.mark.slow
 @pytest.mark.benchmark_files
-@pytest.mark.parametrize(("name", "lb", "ub"), [pytest.param(n, lb, ub, id=n) for n, lb, ub, _c, _b in _HARD])
+@pytest.mark.parametrize(("name", "lb", "ub"), _reference_params(_HARD))
 def test_unconverged_references_reach_one_percent(name: str, lb: float, ub: float) -> None:
     """hallway (60 s budget in the benchmark) and aloha.10 (discount 0.999), by work, not seconds."""
     _check_against_reference(name, lb, ub, time_s=600.0, iterations=_HARD_ITERATIONS[name])
