@@ -66,15 +66,18 @@ from armsearch.solvers.base import (
     SolverResult,
     check_trial_options,
 )
-from armsearch.solvers.sarsop import single_threaded_blas
+from armsearch.solvers.sarsop import (  # the flat solver's tolerances and schedules, shared
+    BELIEF_LOG_DECIMALS,
+    LOWER_IMPROVEMENT,
+    MAX_TREE_BYTES,
+    MIN_POLICY_SHARE,
+    POLICY_SHARE_DECAY,
+    RENUMBER_DEPTH,
+    TIE_TOLERANCE,
+    single_threaded_blas,
+)
 from armsearch.solvers.sawtooth import SawtoothUpperBound
 
-#: A vector is only added when it raises the lower bound at its belief by more than this (relative).
-LOWER_IMPROVEMENT = 1e-12
-#: Actions whose Q_U is this close (relative) to the largest count as tied.
-TIE_TOLERANCE = 1e-9
-#: Beliefs whose logarithms agree to this many decimals (same support, same x) share one node.
-BELIEF_LOG_DECIMALS = 9
 #: The initial bounds' iterations stop once the change certifies this relative accuracy, or after
 #: MAX_BOUND_ITERATIONS (they are valid wherever they stop).
 BOUND_TOLERANCE = 1e-7
@@ -82,17 +85,10 @@ MAX_BOUND_ITERATIONS = 100
 MAX_POLICY_ITERATIONS = 20
 #: Value iterations before the policy iterations of the QMDP corners.
 QMDP_VALUE_ITERATIONS = 3
-#: Nodes evaluated at most this many prunes ago keep their caches (renumbered).
-RENUMBER_DEPTH = 8
 #: Pairs x new vectors up to which one masked product scores a node's successors (else one per x').
 DENSE_SCORES = 200_000
 #: A prune waits until Gamma grew by this fraction (or the upper bounds by as many points) since the last.
 PRUNE_GROWTH = 0.1
-#: The smallest share of the time for policy trials, and its decay while they do not raise L(x0, b0).
-MIN_POLICY_SHARE = 0.05
-POLICY_SHARE_DECAY = 0.8
-#: The tree stops growing at about this many bytes.
-MAX_TREE_BYTES = 512 * 2**20
 #: At most this many vector entries are placed on the flat states by :meth:`MixedPolicy.flat`.
 MAX_FLAT_ENTRIES = 100_000_000
 
